@@ -1,0 +1,248 @@
+"""The one render call: a Gaussian map seen from a camera pose -> colour, expected depth, accumulated opacity.
+
+Pipeline (torch / cpu backends): :func:`dgslam.render.projection.project_gaussians` (3D -> 2D, autograd) ->
+SH colours (:mod:`dgslam.gaussians.sh`) -> :func:`dgslam.render.rasterize.rasterize` (2D -> image). The gsplat
+backend (:mod:`dgslam.render.gsplat_backend`) does all of it in CUDA. The math is the shared render spec.
+
+Pose gradients: ``world_to_camera`` is the world-to-camera matrix T_cw and may require grad. For 6-DoF pose
+optimisation use the project's left perturbation (``dgslam.geometry.se3``)::
+
+    xi = torch.zeros(6, requires_grad=True)                 # [v (m), w (rad)], applied on the LEFT
+    out = render(gmap, camera, se3.se3_exp(xi) @ T_cw0)     # T_cw = exp(xi) @ T_cw0: a camera-frame twist
+    loss = (out.color - target).abs().mean(); loss.backward()   # xi.grad
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from dgslam.gaussians.sh import sh_to_color
+from dgslam.geometry.camera import Intrinsics
+from dgslam.render.config import RenderConfig
+from dgslam.render.projection import camera_center, project_gaussians
+
+Tensor = torch.Tensor
+
+BACKENDS = ("auto", "torch", "cpu", "gsplat")
+DEPTH_WEIGHT_MIN = 1e-6  # expected depth is 0 where the accumulated opacity is at or below this
+
+
+@dataclass
+class RenderOutput:
+    """What :func:`render` returns (H x W = the camera's image size, N = number of Gaussians).
+
+    color:   ``[3, H, W]`` RGB, background composited behind the map.
+    depth:   ``[H, W]`` expected depth (opacity-weighted mean camera z, metres), 0 where ``alpha <= 1e-6``.
+    alpha:   ``[H, W]`` accumulated opacity ``1 - T_final``.
+    radii:   ``[N]`` int32 pixel radius of each Gaussian's footprint, 0 = culled / not on screen.
+    visible: ``[N]`` bool, ``radii > 0``.
+    means2d: ``[N, 2]`` projected centres (pixels; ``[1, N, 2]`` from gsplat); when it requires grad its ``.grad``
+             is retained after ``backward()``: read it with :meth:`means2d_grad` (screen-space gradient for
+             densification).
+    depth_sum: ``[H, W]`` un-normalised ``sum z alpha_i T_i`` (metres).
+    backend: the backend that actually rendered (``torch``, ``cpu`` or ``gsplat``).
+    """
+
+    color: Tensor
+    depth: Tensor
+    alpha: Tensor
+    radii: Tensor
+    visible: Tensor
+    means2d: Tensor | None
+    depth_sum: Tensor
+    backend: str
+
+    def means2d_grad(self) -> Tensor | None:
+        """``[N, 2]`` gradient of the loss w.r.t. the projected centres after ``backward()`` (None before)."""
+        if self.means2d is None or self.means2d.grad is None:
+            return None
+        return self.means2d.grad.reshape(-1, 2)
+
+
+def resolve_backend(backend: str, device: torch.device) -> str:
+    """``auto`` -> ``gsplat`` on CUDA when gsplat imports, else ``cpu`` when the kernel builds, else ``torch``.
+
+    An explicit ``cpu`` is returned as is (the rasterizer itself falls back to torch with one warning).
+    An explicit ``gsplat`` without CUDA / gsplat raises ``RuntimeError``.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"render backend {backend!r} unknown; expected one of {BACKENDS} (config key render.backend)")
+    device = torch.device(device)
+    if backend == "gsplat":
+        from dgslam.render.gsplat_backend import gsplat_available
+
+        if device.type != "cuda" or not gsplat_available():
+            raise RuntimeError(
+                f"render backend 'gsplat' needs CUDA tensors and the gsplat package (pip install '.[cuda]'); "
+                f"got device {device}, gsplat importable: {gsplat_available()}"
+            )
+        return "gsplat"
+    if backend != "auto":
+        return backend
+    if device.type == "cuda":
+        from dgslam.render.gsplat_backend import gsplat_available
+
+        if gsplat_available():
+            return "gsplat"
+        return "torch"
+    if device.type == "cpu" and _cpu_kernel_available():
+        return "cpu"
+    return "torch"
+
+
+def _cpu_kernel_available() -> bool:
+    try:
+        from dgslam.render.cpu_kernel import cpu_kernel_available
+    except ImportError:
+        return False
+    return bool(cpu_kernel_available())
+
+
+def render_tensors(
+    means: Tensor,
+    quats: Tensor,
+    scales: Tensor,
+    opacities: Tensor,
+    sh: Tensor | None,
+    camera: Intrinsics,
+    world_to_camera: Tensor,
+    background: Tensor | None = None,
+    backend: str = "auto",
+    near: float = 0.01,
+    sh_degree: int = 3,
+    colors: Tensor | None = None,
+) -> RenderOutput:
+    """Functional core of :func:`render` on activated tensors.
+
+    Args:
+        means: ``[N, 3]`` world centres (metres).
+        quats: ``[N, 4]`` rotations ``[qx, qy, qz, qw]`` (need not be normalised).
+        scales: ``[N, 3]`` standard deviations (metres).
+        opacities: ``[N]`` in (0, 1).
+        sh: ``[N, K, 3]`` SH coefficients, ``K >= (sh_degree + 1)^2``; ignored when ``colors`` is given.
+        camera: intrinsics and image size.
+        world_to_camera: ``[4, 4]`` T_cw (may require grad).
+        background: ``[3]`` RGB, default black.
+        backend: ``auto | torch | cpu | gsplat`` (see :func:`resolve_backend`).
+        near: metres; Gaussians with camera z <= near are culled.
+        sh_degree: 0..3.
+        colors: optional ``[N, 3]`` view-independent colours replacing the SH colour.
+    """
+    n = means.shape[0]
+    dtype, device = means.dtype, means.device
+    if world_to_camera.shape != (4, 4):
+        raise ValueError(f"render: world_to_camera must be [4, 4], got {list(world_to_camera.shape)}")
+    if colors is None and sh is None:
+        raise ValueError("render: give either sh [N, K, 3] or colors [N, 3]")
+    if background is None:
+        background = torch.zeros(3, dtype=dtype, device=device)
+    background = torch.as_tensor(background, dtype=dtype, device=device)
+    world_to_camera = world_to_camera.to(device=device, dtype=dtype)
+    used = resolve_backend(backend, device)
+
+    if used == "gsplat":
+        from dgslam.render.gsplat_backend import render_gsplat
+
+        return render_gsplat(
+            means, quats, scales, opacities, sh, camera, world_to_camera, background, near, sh_degree, colors
+        )
+
+    from dgslam.render.rasterize import rasterize
+
+    proj = project_gaussians(means, quats, scales, opacities, world_to_camera, camera, near)
+    if colors is None:
+        dirs = means - camera_center(world_to_camera)
+        dirs = dirs / dirs.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        colors = sh_to_color(sh, dirs, sh_degree)
+    means2d = proj.means2d
+    if means2d.requires_grad:
+        means2d.retain_grad()
+    if n == 0:
+        H, W = camera.height, camera.width
+        color = background[:, None, None].expand(3, H, W).clone()
+        zero = torch.zeros(H, W, dtype=dtype, device=device)
+        return RenderOutput(color, zero, zero.clone(), proj.radii, proj.visible, means2d, zero.clone(), used)
+    color, depth_sum, alpha = rasterize(
+        means2d, proj.conics, colors, opacities, proj.depths, proj.radii, camera.width, camera.height, background,
+        backend=used,
+    )
+    return RenderOutput(
+        color=color,
+        depth=expected_depth(depth_sum, alpha),
+        alpha=alpha,
+        radii=proj.radii,
+        visible=proj.visible,
+        means2d=means2d,
+        depth_sum=depth_sum,
+        backend=used,
+    )
+
+
+def expected_depth(depth_sum: Tensor, alpha: Tensor) -> Tensor:
+    """``depth_sum / alpha`` where ``alpha > 1e-6``, else 0 (differentiable, no NaN gradients)."""
+    ok = alpha > DEPTH_WEIGHT_MIN
+    safe = torch.where(ok, alpha, torch.ones_like(alpha))
+    return torch.where(ok, depth_sum / safe, torch.zeros_like(depth_sum))
+
+
+def render(
+    gaussians,
+    camera: Intrinsics,
+    world_to_camera: Tensor,
+    background: Tensor | None = None,
+    backend: str = "auto",
+    near: float = 0.01,
+    sh_degree: int = 3,
+    *,
+    colors: Tensor | None = None,
+    detach_gaussians: bool = False,
+) -> RenderOutput:
+    """Render a :class:`dgslam.gaussians.GaussianMap` from world-to-camera pose ``world_to_camera``.
+
+    Args:
+        gaussians: the map (its activated means / rotations / scales / opacities / sh are used).
+        camera: pinhole intrinsics; the output is ``camera.height x camera.width``.
+        world_to_camera: ``[4, 4]`` T_cw (the inverse of the camera-to-world pose); may require grad. For pose
+            optimisation pass ``se3_exp(xi) @ T_cw0`` (left perturbation, see the module docstring).
+        background: ``[3]`` RGB behind the map (default black).
+        backend: ``auto | torch | cpu | gsplat`` (``auto``: gsplat on CUDA, the C++ kernel on CPU, else torch).
+        near: metres; Gaussians with camera z <= near are culled.
+        sh_degree: SH degree used for colour (0..3).
+        colors: optional ``[N, 3]`` colours replacing the SH colours (e.g. to render labels).
+        detach_gaussians: render with the map's parameters detached (tracking: gradients only to the pose).
+
+    Returns:
+        :class:`RenderOutput` (colour ``[3, H, W]``, expected depth ``[H, W]``, accumulated opacity ``[H, W]``, ...),
+        differentiable w.r.t. every Gaussian parameter (unless detached), ``world_to_camera``, ``colors`` and
+        ``background``.
+
+    Example::
+
+        out = render(gmap, intr, se3.inverse(T_wc))
+        loss = (out.color - rgb).abs().mean() + 0.1 * (out.depth - depth).abs().mean()
+    """
+    means, quats, scales, opacities, sh = (
+        gaussians.means, gaussians.rotations, gaussians.scales, gaussians.opacities, gaussians.sh,
+    )
+    if detach_gaussians:
+        means, quats, scales, opacities, sh = (t.detach() for t in (means, quats, scales, opacities, sh))
+    return render_tensors(
+        means, quats, scales, opacities, sh, camera, world_to_camera, background, backend, near, sh_degree, colors
+    )
+
+
+def render_from_config(
+    gaussians, camera: Intrinsics, world_to_camera: Tensor, cfg: RenderConfig, **kwargs
+) -> RenderOutput:
+    """:func:`render` with ``backend``, ``near``, ``sh_degree`` and ``background`` from the ``render`` config section.
+
+    Extra keyword arguments (``colors``, ``detach_gaussians``) are passed through.
+    """
+    bg = torch.tensor(cfg.background, dtype=gaussians.dtype, device=gaussians.device)
+    if bg.shape != (3,):
+        raise ValueError(f"config key render.background must be 3 numbers (RGB), got {cfg.background}")
+    return render(
+        gaussians, camera, world_to_camera, background=bg, backend=cfg.backend, near=cfg.near,
+        sh_degree=cfg.sh_degree, **kwargs,
+    )
