@@ -1,0 +1,110 @@
+"""Projective ops of the front end: analytic Jacobians against autograd / finite differences."""
+import torch
+
+from dgslam.geometry import se3
+from dgslam.geometry.camera import Intrinsics
+from dgslam.geometry.projective import (
+    action_jacobian,
+    action_jacobian_homogeneous,
+    backproject_inverse_depth,
+    cell_grid,
+    frame_distance,
+    project_homogeneous,
+    project_homogeneous_jacobian,
+    reproject,
+)
+
+INTR = Intrinsics(fx=40.0, fy=42.0, cx=7.3, cy=5.1, width=16, height=12)
+
+
+def _random_poses(n, gen, scale=0.1):
+    xi = torch.randn(n, 6, generator=gen, dtype=torch.float64) * scale
+    return se3.se3_exp(xi)
+
+
+def test_action_jacobian_matches_autograd():
+    gen = torch.Generator().manual_seed(0)
+    p = torch.randn(5, 3, generator=gen, dtype=torch.float64)
+    T = _random_poses(5, gen)
+    for k in range(5):
+        f = lambda xi: se3.transform_points(se3.se3_exp(xi) @ T[k], p[k : k + 1])[0]  # noqa: E731
+        J = torch.autograd.functional.jacobian(f, torch.zeros(6, dtype=torch.float64))
+        q = se3.transform_points(T[k], p[k : k + 1])[0]
+        torch.testing.assert_close(action_jacobian(q), J)
+
+
+def test_homogeneous_action_and_projection_jacobians():
+    gen = torch.Generator().manual_seed(1)
+    X = torch.cat([torch.randn(4, 2, generator=gen, dtype=torch.float64), torch.ones(4, 1, dtype=torch.float64) * 2,
+                   torch.rand(4, 1, generator=gen, dtype=torch.float64)], -1)
+    for k in range(4):
+        f = lambda xi: se3.se3_exp(xi) @ X[k]  # noqa: E731
+        J = torch.autograd.functional.jacobian(f, torch.zeros(6, dtype=torch.float64))
+        torch.testing.assert_close(action_jacobian_homogeneous(X[k]), J)
+        Jp = torch.autograd.functional.jacobian(lambda x: project_homogeneous(x, INTR), X[k])
+        torch.testing.assert_close(project_homogeneous_jacobian(X[k], INTR), Jp)
+
+
+def test_backprojection_roundtrip():
+    g = cell_grid(12, 16, torch.float64)
+    d = torch.rand(12, 16, dtype=torch.float64) + 0.2
+    X = backproject_inverse_depth(g, d, INTR)
+    torch.testing.assert_close(project_homogeneous(X, INTR), g)
+    # [x, y, 1] / d is the metric camera point: its z is the depth 1/d
+    torch.testing.assert_close(X[..., 2] / X[..., 3], 1 / d)
+
+
+def test_reproject_jacobians_against_finite_differences():
+    gen = torch.Generator().manual_seed(2)
+    G = _random_poses(3, gen, 0.05)
+    d = torch.rand(3, 12, 16, generator=gen, dtype=torch.float64) * 0.5 + 0.3
+    ii = torch.tensor([0, 1, 2, 0])
+    jj = torch.tensor([1, 2, 0, 2])
+    rep = reproject(G, d, INTR, ii, jj, jacobians=True)
+    eps = 1e-6
+    for e in range(4):
+        for k in range(6):
+            dx = torch.zeros(3, 6, dtype=torch.float64)
+            dx[ii[e], k] = eps
+            cp = reproject(se3.se3_exp(dx) @ G, d, INTR, ii, jj).coords[e]
+            cm = reproject(se3.se3_exp(-dx) @ G, d, INTR, ii, jj).coords[e]
+            torch.testing.assert_close(rep.Ji[e, ..., k], (cp - cm) / (2 * eps), rtol=1e-5, atol=1e-5)
+            dx = torch.zeros(3, 6, dtype=torch.float64)
+            dx[jj[e], k] = eps
+            cp = reproject(se3.se3_exp(dx) @ G, d, INTR, ii, jj).coords[e]
+            cm = reproject(se3.se3_exp(-dx) @ G, d, INTR, ii, jj).coords[e]
+            torch.testing.assert_close(rep.Jj[e, ..., k], (cp - cm) / (2 * eps), rtol=1e-5, atol=1e-5)
+    dd = torch.zeros_like(d)
+    dd[ii[0]] = eps
+    cp = reproject(G, d + dd, INTR, ii, jj).coords[0]
+    cm = reproject(G, d - dd, INTR, ii, jj).coords[0]
+    torch.testing.assert_close(rep.Jd[0], (cp - cm) / (2 * eps), rtol=1e-5, atol=1e-5)
+
+
+def test_reproject_matches_metric_pipeline():
+    """Pi(G_ij Pi^-1(p, d)) equals projecting the metric point T_wc_j^-1 T_wc_i x."""
+    gen = torch.Generator().manual_seed(3)
+    Twc = _random_poses(2, gen, 0.1)
+    d = torch.rand(2, 12, 16, generator=gen, dtype=torch.float64) + 0.3
+    G = se3.inverse(Twc)
+    rep = reproject(G, d, INTR, torch.tensor([0]), torch.tensor([1]))
+    g = cell_grid(12, 16, torch.float64)
+    x = (g[..., 0] - INTR.cx) / INTR.fx / d[0]
+    y = (g[..., 1] - INTR.cy) / INTR.fy / d[0]
+    pc = torch.stack([x, y, 1 / d[0]], -1).reshape(-1, 3)
+    pj = se3.transform_points(G[1] @ Twc[0], pc)
+    uv = torch.stack([INTR.fx * pj[:, 0] / pj[:, 2] + INTR.cx, INTR.fy * pj[:, 1] / pj[:, 2] + INTR.cy], -1)
+    torch.testing.assert_close(rep.coords[0].reshape(-1, 2), uv)
+    torch.testing.assert_close(rep.depth_j[0].reshape(-1), pj[:, 2])
+
+
+def test_frame_distance_zero_for_identity_and_grows_with_motion():
+    d = torch.ones(3, 12, 16, dtype=torch.float64)
+    T = torch.eye(4, dtype=torch.float64).repeat(3, 1, 1)
+    T[1, 0, 3] = 0.05
+    T[2, 0, 3] = 0.2
+    dist = frame_distance(T, d, INTR, torch.tensor([0, 0, 0]), torch.tensor([0, 1, 2]), beta=0.3)
+    assert dist[0].abs() < 1e-12
+    assert 0 < dist[1] < dist[2]
+    # pure translation: the full and translation-only flows agree = fx * tx * d
+    torch.testing.assert_close(dist[1], torch.tensor(INTR.fx * 0.05, dtype=torch.float64))
