@@ -7,58 +7,138 @@ data:  # dataset loading (dgslam.data)
   dataset: synthetic  # loader: tum|bonn|scannet layouts, or synthetic (generated into cache_dir)
   root: data  # folder all dataset paths are relative to
   sequence: ''  # sequence folder, relative to root (absolute paths are kept)
-  camera: ''  # tum only: fr1|fr2|fr3, or "" to take it from the sequence name
-  undistort: false  # tum fr1/fr2: undistort colour and depth with the camera's k1..k3, p1, p2
+  camera: ''  # tum only: fr1|fr2|fr3, or "" to take it from manifest.json or the sequence name
+  undistort: false  # tum fr1/fr2: undistort colour (bilinear) and depth (nearest) with the camera's k1, k2, p1, p2, k3
   start: 0  # first frame index (after association)
   end: -1  # one past the last frame index; -1 = to the end
   stride: 1  # take every stride-th frame
   resize: null  # [width, height] in pixels, intrinsics scaled; null = native
   crop_edge: 0  # pixels cut from every border (after resizing), intrinsics shifted
   depth_trunc: 0.0  # metres; depth beyond it is set invalid (0); 0 = no truncation
-  max_dt: 0.02  # seconds; colour/depth association tolerance
-  on_bad_frame: error  # unreadable/mis-sized frame: raise, or warn and skip
+  max_dt: 0.02  # seconds; colour/depth association tolerance (TUM associate.py)
+  gt_max_dt: 0.02  # seconds; a frame's ground truth is the nearest pose at most this far from it
+  gt_interpolate: false  # ground truth by slerp between the two poses around the frame instead of the nearest
+  gt_transform_left: null  # 4x4 rigid transform L, ground truth = L @ T_wc @ R; null = identity
+  gt_transform_right: null  # 4x4 rigid transform R (e.g. marker-to-camera), see gt_transform_left; null = identity
+  scannet_fps: 30.0  # scannet only: frames per second, timestamp = frame id / fps (the export has none)
+  on_bad_frame: error  # missing/unreadable/mis-sized frame or non-finite pose row: raise, or warn and skip
   synthetic_preset: configs/synthetic/walking_xyz.yaml  # synthetic only: generator preset
   synthetic_seed: 0  # synthetic only: generator seed
   synthetic_frames: -1  # synthetic only: frames to generate; -1 = the preset's count
+  synthetic_overrides: []  # synthetic only: generator overrides, key.sub=value
   cache_dir: ~/.cache/dgslam  # synthetic only: where generated sequences are kept
 masks:  # motion masks (dgslam.masks), paper 3.2
   use_depth_warp: true  # depth-warp masks between keyframes (paper eq. 5)
   use_semantic: true  # unite with the semantic prior (paper eq. 6)
-  window: 4  # N: keyframes in the sliding window the warp masks are intersected over
-  e_th: 0.6  # depth residual threshold; metres for residual=absolute, fraction of depth for relative
-  residual: absolute  # how the depth residual is measured
-  foreground_only: true  # mark only positive residuals (object in front of the static scene)
-  dilation: 0  # pixels; dilation of the fused mask (full resolution)
+  window: 4  # N: the last N keyframes the current keyframe is warped into (paper: 4)
+  residual: absolute  # depth residual r = D_j(p_ij) - z_ij in metres (absolute), or r / z_ij (relative)
+  e_th: 0.6  # metres; threshold on the absolute residual (paper: 0.6, metric depth as in the official code)
+  e_th_relative: 0.1  # dimensionless fraction of the warped depth z_ij; threshold on the relative residual
+  foreground_only: true  # mark only positive residuals (the pixel's point lies in front of what keyframe j sees)
+  combine: any  # window logic: dynamic if any / all / more than half of the voting keyframes say so (any = paper eq. 6, intersection of static masks)
+  sampling: nearest  # how D_j is read at the warped pixel; bilinear uses only valid neighbours
+  search_radius: 1  # pixels; D_j is read at every offset within this radius and the smallest |residual| is kept (0 = the warped pixel only)
+  dilation: 0  # pixels; radius of the square dilation of the fused mask (full resolution)
+  ba_reduce: mean  # 1/8-resolution static weight of a cell: fraction of static pixels (mean) or 1 only if all are static (min)
   semantic:  # the semantic prior M_sg
-    provider: none  # semantic prior source: none|precomputed (label maps)|synthetic (generator)|mediapipe
-    folder: semantic_mask  # precomputed: folder of label maps, relative to the sequence folder
-    format: binary  # precomputed: label ids per pixel, or 0/255 binary masks
-    dynamic_labels: [12]  # label ids that are dynamic (ADE20K 0-based: person = 12)
+    provider: none  # semantic prior source: none|precomputed (label maps)|synthetic (generator's semantic_mask/)|mediapipe (person segmenter)
+    folder: semantic_mask  # precomputed: folder of label maps, relative to the sequence folder (absolute paths are kept)
+    format: binary  # precomputed: label ids per pixel (PNG 8/16-bit or .npy), or binary masks (> 127 = dynamic)
+    dynamic_labels: [12]  # format=labels: label ids that are dynamic (ADE20K 0-based: person = 12)
     missing: error  # a frame with no mask file: raise, or warn and use an empty mask
+    mediapipe_model: ~/.cache/dgslam/models/mediapipe/selfie_segmentation.tflite  # mediapipe: .tflite model file (scripts/setup_mediapipe.sh extracts it from the mediapipe 0.10.21 wheel)
+    mediapipe_threshold: 0.5  # mediapipe: person probability above which a pixel is dynamic, in [0, 1]
 frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
   enabled: true  # coarse tracking; false = constant-velocity initial poses
   weights: null  # path to droid.pth; null = the weight-free classical flow
+  classical:  # the weight-free flow operator (dgslam.frontend.classical)
+    preset: medium  # OpenCV DIS preset: ultrafast|fast|medium
+    flow_scale: 1.0  # flow resolution relative to the working frame (8 * flow_scale must be an integer)
+    motion_filter_scale: 0.5  # resolution of the motion-filter flow (mean_flow), relative to the working frame
+    init_from_poses: true  # start DIS from the flow the current poses/depths induce (false = zero flow)
+    fb_sigma: 1.0  # working-res pixels; forward-backward error at which a pixel's weight falls to exp(-1)
+    photo_sigma: 0.08  # intensity in [0, 1]; mean abs zero-mean block residual at which a cell's weight falls to exp(-1)
+    depth_sigma: 0.05  # relative depth error vs the per-edge rigid depth fit at which weight falls to exp(-1); 0 = off
+    depth_fit_iters: 4  # IRLS iterations of the per-edge rigid depth fit
+    depth_fit_points: 4096  # about this many pixels (a regular subsample) enter the rigid depth fit
+    texture_tau: 0.004  # intensity per pixel; rms gradient along an axis at which that axis' weight halves
+    affine_ridge: 0.01  # ridge on the slopes of the per-cell affine flow fit (pixels^-2 per unit weight)
+    reflow_cells: 1.0  # 1/8-grid px; recompute a cached pair when the induced coords' median distance exceeds this
+    max_reflows: 1  # times a pair's flow may be recomputed from newer induced coords
 tracking:  # fine Gaussian tracking (dgslam.tracking), paper 3.3
   enabled: true  # fine tracking against the map; false = coarse pose only
   iters: 20  # optimisation iterations per frame (paper: 20)
-  opacity_threshold: 0.99  # tau_track: accumulated opacity above which a pixel is reliable
-  w_color: 0.5  # lambda_1 of paper eq. 9 (colour term)
-  w_depth: 1.0  # lambda_2 of paper eq. 9 (depth term)
+  opacity_threshold: 0.99  # tau_track: accumulated opacity above which a pixel is reliable (paper eq. 8)
+  w_color: 0.5  # lambda_1 of paper eq. 9 (colour L1 term)
+  w_depth: 1.0  # lambda_2 of paper eq. 9 (depth L1 term, metres)
+  lr_translation: 0.001  # Adam step size of the translation part of the left twist, metres
+  lr_rotation: 0.001  # Adam step size of the rotation part of the left twist, radians
+  downscale: 1  # render at 1/downscale of the working resolution (speed)
+  min_reliable_fraction: 0.1  # fewer reliable static pixels than this fraction of the image -> keep the coarse pose
+  max_jump_translation: 0.05  # metres; refined pose further than this from the coarse pose -> failure, coarse pose kept
+  max_jump_rotation: 0.05  # radians; refined rotation further than this from the coarse one -> failure, coarse pose kept
+  explode_factor: 4.0  # loss above this multiple of the starting loss (or non-finite) -> stop, failure logged
 mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   iters: 40  # optimisation iterations per keyframe (paper: 40)
-  w_color: 0.9  # lambda_1 of paper eq. 11
-  w_ssim: 0.2  # lambda_2 of paper eq. 11
-  w_depth: 0.1  # lambda_3 of paper eq. 11
+  frames_per_iter: 1  # window keyframes rendered per iteration (taken round-robin, the current keyframe first)
+  window_overlap: 2  # earlier keyframes with the largest overlap added to the window (besides the current and last one)
+  overlap_samples: 400  # pixels sampled (grid) to measure keyframe overlap
+  downscale: 1  # map at 1/downscale of the working resolution (speed)
+  w_color: 0.9  # lambda_1 of paper eq. 11 (colour L1)
+  w_ssim: 0.2  # lambda_2 of paper eq. 11 (1 - SSIM)
+  w_depth: 0.1  # lambda_3 of paper eq. 11 (depth L1, metres)
+  ssim_window: 11  # SSIM Gaussian window size, pixels
+  ssim_sigma: 1.5  # SSIM Gaussian window standard deviation, pixels
+  lr_means: 0.0001  # Adam step size of the Gaussian centres, metres
+  lr_log_scales: 0.001  # Adam step size of the log standard deviations
+  lr_quats: 0.001  # Adam step size of the (unnormalised) quaternions
+  lr_opacity_logits: 0.05  # Adam step size of the opacity logits
+  lr_sh_dc: 0.0025  # Adam step size of the degree-0 SH coefficients
+  lr_sh_rest: 0.000125  # Adam step size of the degree 1..3 SH coefficients
+  init_opacity: 0.1  # opacity of a new Gaussian (paper 3.4)
+  init_knn: 3  # new Gaussians' scale = mean distance to this many nearest neighbours (paper 3.4)
+  init_scale_min: 0.002  # metres; lower clamp of a new Gaussian's scale
+  init_scale_max: 0.1  # metres; upper clamp of a new Gaussian's scale (isolated points)
+  first_radius_factor: 0.5  # the first frame's insertion radius is multiplied by this (paper: halved)
+  radius_min: 0.02  # metres; insertion radius where the colour gradient is high (dense in texture)
+  radius_max: 0.06  # metres; insertion radius where the image is flat (sparse)
+  grad_low: 0.01  # colour-gradient magnitude (grey levels per pixel, [0,1] scale) at or below which radius_max is used
+  grad_high: 0.1  # colour-gradient magnitude at or above which radius_min is used
+  add_enabled: true  # adaptive adding at keyframes (false: only the first frame initialises the map)
+  unseen_opacity: 0.01  # stage 1: pixels with accumulated opacity below this were never seen
+  uniform_stride: 4  # stage 1: pixels between uniform samples over never-seen regions
+  add_opacity_threshold: 0.5  # stage 2 o_th: under-fitting where accumulated opacity is below this
+  add_depth_threshold: 0.05  # stage 2: under-fitting where |rendered - sensor depth| is above this, metres
+  add_stride: 1  # stage 2: pixels between candidate under-fitting pixels
+  max_gaussians: 300000  # cap on the map size; adding stops (with a warning) when it binds
+  prune_enabled: true  # both pruning stages (false: keep every Gaussian)
   prune_opacity: 0.005  # tau_alpha of paper eq. 12
   prune_max_scale: 0.4  # tau_s1 of paper eq. 12, metres
   prune_axis_ratio: 36.0  # tau_s2 of paper eq. 12
+  recheck_delay: 2  # Gaussians added at keyframe k are rechecked at keyframe k + recheck_delay
+  recheck_window: 4  # the recheck projects them into this many most recent keyframes
+  recheck_min_observations: 2  # fewer consistent observations than this -> removed
+  recheck_depth_tolerance: 0.05  # metres; |point z - keyframe depth| below this is a consistent observation
 render:  # the rasterizer (dgslam.render)
   backend: auto  # auto: gsplat on CUDA, cpu kernel on CPU
   near: 0.01  # metres; Gaussians closer than this to the camera are culled
   sh_degree: 3  # spherical-harmonics degree used for colour (0..3)
   background: [0.0, 0.0, 0.0]  # RGB in [0,1] behind the map
 eval:  # evaluation after the run (dgslam.eval)
-  align: se3  # trajectory alignment for ATE (RGB-D: se3)
-  rpe_delta: 1  # frames between the two poses of an RPE pair
+  align: se3  # trajectory alignment for ATE (RGB-D: se3; sim3 for monocular)
+  max_dt: 0.02  # seconds; estimate/ground-truth timestamp association tolerance
+  rpe_delta: 1  # frames between the two poses of an RPE pair (when rpe_delta_s is 0)
+  rpe_delta_s: 0.0  # seconds between the two poses of an RPE pair; > 0 overrides rpe_delta
+  rpe_all_pairs: true  # RPE over every pose and its partner (TUM evaluate_rpe); false = non-overlapping chain (evo default)
+  plots: true  # write the trajectory / error PNGs beside the metrics JSON
 output:  # what a run writes (dgslam.slam)
   dir: output/run  # output folder; scripts' --out overrides it
+  save_every: 20  # frames between periodic writes of the trajectory so far (crash safety)
+  mesh: true  # fuse a mesh from rendered depth/colour at the keyframe poses (Open3D TSDF)
+  mesh_voxel: 0.02  # TSDF voxel size, metres
+  mesh_trunc: 0.08  # TSDF truncation distance, metres
+  mesh_depth_max: 6.0  # rendered depth beyond this is not fused, metres
+  mesh_min_opacity: 0.9  # rendered pixels with accumulated opacity below this are not fused
+  keyframe_images: -1  # keyframes whose render/input/mask PNGs are written (evenly spread); -1 = all
+  preview_images: 4  # side-by-side previews (render | input | mask) of this many keyframes
+  log_level: INFO  # log file verbosity (DEBUG, INFO, WARNING)

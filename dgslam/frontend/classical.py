@@ -1,0 +1,347 @@
+"""The weight-free flow update operator: OpenCV DIS optical flow instead of DROID's network.
+
+For an edge (a -> b) the dense flow a->b is computed by DIS (``cv2.DISOpticalFlow``),
+initialised from the flow the current poses/depths induce, and the flow b->a likewise. Per
+pixel of frame a (at the flow resolution, ``flow_scale`` x the working resolution):
+
+* forward-backward consistency ``e_fb = |F_ab(p) + F_ba(p + F_ab(p))|`` -> ``exp(-(e_fb/fb_sigma)^2)``,
+  0 where ``p + F_ab(p)`` leaves frame b (occluded or out-of-view pixels fail this check);
+* rigid depth consistency where both frames have sensor depth: the depth of b at the flow target
+  must follow the rigid model ``z_b = a1 u z_a + a2 v z_a + a3 z_a + a4`` (the third row of any
+  rigid motion, intrinsics absorbed), fitted robustly per edge -> ``exp(-(r_rel/depth_sigma)^2)``.
+
+Per 1/8-grid cell (a block of ``B = 8 * flow_scale`` pixels), the correspondence of the cell
+centre (full-res coordinate 8k + 3.5) is the intercept of a weighted least-squares affine fit of
+the block's flow (exact for locally affine flow, unbiased when some pixels are down-weighted).
+The cell's weight is the mean pixel weight, times a photometric factor (mean absolute residual of
+the zero-mean block intensities after warping, ``exp(-(r/photo_sigma)^2)``), times a per-axis
+texture factor ``S / (S + texture_tau^2)`` from the block's mean squared gradient (a cell with
+only horizontal edges constrains y, not x).
+
+Flows are computed once per frame pair and cached at 1/8 resolution (both directions at once);
+a pair is recomputed when the induced coords move more than ``reflow_cells`` away from it.
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Optional
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from dgslam.frontend.update import FlowRevision
+
+if TYPE_CHECKING:
+    from dgslam.frontend.config import FrontendConfig
+
+Tensor = torch.Tensor
+
+_PRESETS = {
+    "ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
+    "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
+    "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
+}
+
+
+def to_gray(image: Tensor) -> Tensor:
+    """RGB [3, H, W] in [0, 1] -> luminance [H, W] in [0, 1] (ITU-R BT.601)."""
+    if image.dim() != 3 or image.shape[0] != 3:
+        raise ValueError(f"image must be [3, H, W] RGB, got {tuple(image.shape)}")
+    w = torch.tensor([0.299, 0.587, 0.114], dtype=image.dtype, device=image.device)
+    return (image * w[:, None, None]).sum(0).clamp(0.0, 1.0)
+
+
+def blocks(x: Tensor, B: int) -> Tensor:
+    """[..., h*B, w*B] -> [..., h, w, B*B] (the pixels of each B x B block, row-major)."""
+    *lead, H, W = x.shape
+    h, w = H // B, W // B
+    x = x.reshape(*lead, h, B, w, B).transpose(-3, -2)
+    return x.reshape(*lead, h, w, B * B)
+
+
+def upsample_cells(x: Tensor, B: int) -> Tensor:
+    """Cell field [C, h, w] -> pixel field [C, h*B, w*B], bilinear through the cell centres."""
+    if B == 1:
+        return x
+    return F.interpolate(x[None], scale_factor=B, mode="bilinear", align_corners=False)[0]
+
+
+def sample(img: Tensor, xy: Tensor, mode: str = "bilinear") -> Tensor:
+    """Sample img [C, H, W] at pixel coords xy [..., 2] (x, y; pixel centres at integers) -> [C, ...].
+
+    Outside the image the border value is returned (callers mask out-of-bounds separately).
+    """
+    C, H, W = img.shape
+    g = torch.stack([(xy[..., 0] + 0.5) * (2.0 / W) - 1.0, (xy[..., 1] + 0.5) * (2.0 / H) - 1.0], -1)
+    shp = xy.shape[:-1]
+    out = F.grid_sample(img[None], g.reshape(1, 1, -1, 2), mode=mode, padding_mode="border", align_corners=False)
+    return out.reshape(C, *shp)
+
+
+def block_affine_intercept(flow: Tensor, w: Tensor, B: int, ridge: float) -> Tensor:
+    """Value at each block centre of a weighted affine fit of a pixel field.
+
+    flow: [2, h*B, w*B]; w: [h*B, w*B] weights >= 0 -> [h, w, 2]. The slope terms carry a ridge
+    penalty ``ridge * sum(w)`` (per unit slope, in units of pixels^2), so nearly-empty blocks fall back
+    to the weighted mean. Centre of block k is pixel kB + (B - 1) / 2.
+    """
+    d = torch.arange(B, dtype=flow.dtype, device=flow.device) - (B - 1) / 2.0
+    dy, dx = torch.meshgrid(d, d, indexing="ij")
+    A = torch.stack([torch.ones_like(dx), dx, dy], -1).reshape(B * B, 3)  # [B*B, 3]
+    wb = blocks(w, B)  # [h, w, BB]
+    fb = blocks(flow, B)  # [2, h, w, BB]
+    M = torch.einsum("hwp,pi,pj->hwij", wb, A, A)
+    sw = wb.sum(-1).clamp_min(1e-12)
+    reg = torch.diag(torch.tensor([1e-9, 1.0, 1.0], dtype=flow.dtype, device=flow.device))
+    M = M + ridge * sw[..., None, None] * reg
+    rhs = torch.einsum("hwp,pi,chwp->hwic", wb, A, fb)  # [h, w, 3, 2]
+    sol = torch.linalg.solve(M, rhs)  # [h, w, 3, 2]: rows intercept, d/dx, d/dy
+    return sol[..., 0, :]
+
+
+def rigid_depth_fit(u: Tensor, v: Tensor, za: Tensor, zb: Tensor, iters: int, scale: float) -> Optional[Tensor]:
+    """Robust LS fit of ``zb = a1 u za + a2 v za + a3 za + a4`` (u, v normalised to ~[-1, 1]).
+
+    All inputs [N]. Returns the coefficients [4] or None when N < 16. IRLS with Geman-McClure weights
+    on the relative residual (scale ``scale``).
+    """
+    if u.numel() < 16:
+        return None
+    X = torch.stack([u * za, v * za, za, torch.ones_like(za)], -1).double()
+    y = zb.double()
+    wr = torch.ones_like(y)
+    coef = None
+    for _ in range(max(1, iters)):
+        Xw = X * wr[:, None]
+        M = Xw.T @ X + 1e-9 * torch.eye(4, dtype=X.dtype, device=X.device)
+        coef = torch.linalg.solve(M, Xw.T @ y)
+        r = (X @ coef - y) / y.clamp_min(1e-6)
+        wr = 1.0 / (1.0 + (r / scale) ** 2) ** 2  # Geman-McClure: outliers fade out
+    return coef.to(za.dtype)
+
+
+class ClassicalUpdate:
+    """Weight-free :class:`~dgslam.frontend.update.UpdateOperator` from OpenCV DIS flow.
+
+    Example::
+
+        op = ClassicalUpdate(cfg, torch.device("cpu"))
+        op.add_frame(0, img0, depth0); op.add_frame(1, img1, depth1)
+        rev = op.update(torch.tensor([0]), torch.tensor([1]), coords, valid)  # rev.target [1, h, w, 2]
+    """
+
+    def __init__(self, cfg: "FrontendConfig", device: torch.device):
+        self.cfg = cfg.classical
+        self.device = torch.device(device)
+        c = self.cfg
+        B = 8 * c.flow_scale
+        if c.flow_scale <= 0 or abs(B - round(B)) > 1e-9 or round(B) < 1:
+            raise ValueError(f"frontend.classical.flow_scale must make 8 * flow_scale a positive integer, got {c.flow_scale}")
+        mB = 8 * c.motion_filter_scale
+        if c.motion_filter_scale <= 0 or abs(mB - round(mB)) > 1e-9 or round(mB) < 1:
+            raise ValueError(
+                f"frontend.classical.motion_filter_scale must make 8 * scale a positive integer, got {c.motion_filter_scale}"
+            )
+        if c.preset not in _PRESETS:
+            raise ValueError(f"frontend.classical.preset must be one of {sorted(_PRESETS)}, got {c.preset!r}")
+        self.B = int(round(B))
+        self._dis_of = cv2.DISOpticalFlow_create(_PRESETS[c.preset])
+        self._frames: dict[int, dict] = {}
+        self._pairs: dict[tuple[int, int], dict] = {}  # (a, b) -> {target [h,w,2], weight [h,w,2], reflows}
+
+    # ------------------------------------------------------------------ frames
+    def add_frame(self, idx: int, image: Tensor, depth: Optional[Tensor]) -> None:
+        """Cache frame ``idx``: grayscale (uint8 for DIS, float for residuals), gradients, depth at flow res."""
+        if image.dim() != 3 or image.shape[0] != 3:
+            raise ValueError(f"frame {idx}: image must be [3, H, W], got {tuple(image.shape)}")
+        H, W = image.shape[-2:]
+        if H % 8 or W % 8:
+            raise ValueError(f"frame {idx}: image size {W}x{H} must be divisible by 8 (crop it)")
+        s = self.cfg.flow_scale
+        Hs, Ws = int(round(H * s)), int(round(W * s))
+        gray = to_gray(image.detach().float().to(self.device))
+        mB = int(round(8 * self.cfg.motion_filter_scale))
+        gray_mf = gray if mB == 8 else F.interpolate(gray[None, None], size=(H // 8 * mB, W // 8 * mB), mode="area")[0, 0]
+        if (Hs, Ws) != (H, W):
+            gray = F.interpolate(gray[None, None], size=(Hs, Ws), mode="area")[0, 0]
+        gx = F.pad(gray[None, None], (1, 1, 0, 0), mode="replicate")[0, 0]
+        gy = F.pad(gray[None, None], (0, 0, 1, 1), mode="replicate")[0, 0]
+        gx = (gx[:, 2:] - gx[:, :-2]) * 0.5
+        gy = (gy[2:, :] - gy[:-2, :]) * 0.5
+        d = None
+        if depth is not None:
+            if depth.shape[-2:] != (H, W):
+                raise ValueError(f"frame {idx}: depth {tuple(depth.shape)} does not match image {H}x{W}")
+            d = depth.detach().float().to(self.device)
+            if (Hs, Ws) != (H, W):  # nearest: never blend depths across an occlusion edge
+                d = F.interpolate(d[None, None], size=(Hs, Ws), mode="nearest")[0, 0]
+            d = torch.where(torch.isfinite(d) & (d > 0), d, torch.zeros_like(d))
+        self._frames[idx] = {
+            "u8": np.ascontiguousarray((gray.cpu().numpy() * 255.0 + 0.5).clip(0, 255).astype(np.uint8)),
+            "u8_mf": np.ascontiguousarray((gray_mf.cpu().numpy() * 255.0 + 0.5).clip(0, 255).astype(np.uint8)),
+            "gray": gray,
+            "grad2": torch.stack([gx * gx, gy * gy]),
+            "depth": d,
+            "shape": (H, W),
+        }
+
+    def remove_frame(self, idx: int) -> None:
+        """Drop frame ``idx`` and every cached pair that involves it."""
+        self._frames.pop(idx, None)
+        for key in [k for k in self._pairs if idx in k]:
+            del self._pairs[key]
+
+    def drop_edges(self, ii: Tensor, jj: Tensor) -> None:
+        """Forget the cached flows of the pairs (ii[e], jj[e])."""
+        for a, b in zip(ii.tolist(), jj.tolist()):
+            self._pairs.pop((a, b), None)
+
+    def _frame(self, idx: int) -> dict:
+        if idx not in self._frames:
+            raise KeyError(f"frame {idx} was not added to the update operator (add_frame) or was removed")
+        return self._frames[idx]
+
+    # ------------------------------------------------------------------ flow
+    def _flow(self, a: np.ndarray, b: np.ndarray, init: Optional[np.ndarray]) -> np.ndarray:
+        if init is None:
+            return self._dis_of.calc(a, b, None)
+        return self._dis_of.calc(a, b, np.ascontiguousarray(init, dtype=np.float32))
+
+    def mean_flow(self, idx_a: int, idx_b: int) -> float:
+        """Mean DIS flow magnitude from ``idx_a`` to ``idx_b`` in working-resolution pixels (zero init)."""
+        fa, fb = self._frame(idx_a), self._frame(idx_b)
+        flow = self._flow(fa["u8_mf"], fb["u8_mf"], None)
+        return float(np.linalg.norm(flow, axis=-1).mean() / self.cfg.motion_filter_scale)
+
+    def _init_flow(self, coords: Tensor, valid: Tensor) -> np.ndarray:
+        """Induced cell coords [h, w, 2] (+ valid [h, w]) -> flow-res pixel flow [Hs, Ws, 2] for DIS."""
+        h, w = coords.shape[:2]
+        ys, xs = torch.meshgrid(
+            torch.arange(h, dtype=coords.dtype, device=coords.device),
+            torch.arange(w, dtype=coords.dtype, device=coords.device),
+            indexing="ij",
+        )
+        flow = (coords - torch.stack([xs, ys], -1)) * self.B  # [h, w, 2] flow-res pixels
+        ok = valid & torch.isfinite(flow).all(-1)
+        fill = flow[ok].median(0).values if ok.any() else torch.zeros(2, dtype=flow.dtype, device=flow.device)
+        flow = torch.where(ok[..., None], flow, fill)
+        # a wild induced flow (bad depth) only hurts DIS: clamp to the image size
+        flow = flow.clamp(-self.B * max(h, w), self.B * max(h, w))
+        return upsample_cells(flow.permute(2, 0, 1).float(), self.B).permute(1, 2, 0).cpu().numpy()
+
+    def _cells(self, a: int, b: int, f_ab: Tensor, f_ba: Tensor) -> dict:
+        """Cell targets/weights of a -> b from the pixel flows f_ab, f_ba [2, Hs, Ws] (flow-res px)."""
+        c = self.cfg
+        B = self.B
+        fa, fb = self._frames[a], self._frames[b]
+        _, Hs, Ws = f_ab.shape
+        ys, xs = torch.meshgrid(
+            torch.arange(Hs, dtype=f_ab.dtype, device=f_ab.device),
+            torch.arange(Ws, dtype=f_ab.dtype, device=f_ab.device),
+            indexing="ij",
+        )
+        tx, ty = xs + f_ab[0], ys + f_ab[1]
+        inb = (tx >= 0) & (tx <= Ws - 1) & (ty >= 0) & (ty <= Hs - 1)
+        txy = torch.stack([tx, ty], -1)
+        back = sample(f_ba, txy)  # [2, Hs, Ws]
+        e_fb = (f_ab + back).norm(dim=0) / c.flow_scale  # working-res pixels
+        w_pix = torch.exp(-((e_fb / c.fb_sigma) ** 2)) * inb
+
+        if c.depth_sigma > 0 and fa["depth"] is not None and fb["depth"] is not None:
+            za = fa["depth"]
+            zb = sample(fb["depth"][None], txy, mode="nearest")[0]
+            has = (za > 0) & (zb > 0) & inb
+            fit_px = has & (w_pix > 0.5)
+            stride = max(1, int((fit_px.sum().item() / c.depth_fit_points) ** 0.5))  # deterministic subsample
+            if stride > 1:
+                sub = torch.zeros_like(fit_px)
+                sub[::stride, ::stride] = True
+                fit_px = fit_px & sub
+            un, vn = xs / Ws * 2 - 1, ys / Hs * 2 - 1
+            coef = rigid_depth_fit(un[fit_px], vn[fit_px], za[fit_px], zb[fit_px], c.depth_fit_iters, c.depth_sigma)
+            if coef is not None:
+                pred = coef[0] * un * za + coef[1] * vn * za + coef[2] * za + coef[3]
+                r = (pred - zb).abs() / zb.clamp_min(1e-6)
+                w_d = torch.exp(-((r / c.depth_sigma) ** 2))
+                w_pix = w_pix * torch.where(has, w_d, torch.ones_like(w_d))
+
+        target_px = block_affine_intercept(f_ab, w_pix, B, c.affine_ridge)  # [h, w, 2] flow-res px
+        h, w = Hs // B, Ws // B
+        cy, cx = torch.meshgrid(
+            torch.arange(h, dtype=f_ab.dtype, device=f_ab.device),
+            torch.arange(w, dtype=f_ab.dtype, device=f_ab.device),
+            indexing="ij",
+        )
+        target = torch.stack([cx, cy], -1) + target_px / B
+
+        wb = blocks(w_pix, B)  # [h, w, BB]
+        sw = wb.sum(-1).clamp_min(1e-12)
+        cell_w = wb.mean(-1)
+        # photometric: zero-mean block intensities of a vs b warped, weighted mean abs residual
+        ia = blocks(fa["gray"], B)
+        ib = blocks(sample(fb["gray"][None], txy)[0], B)
+        ia = ia - (wb * ia).sum(-1, keepdim=True) / sw[..., None]
+        ib = ib - (wb * ib).sum(-1, keepdim=True) / sw[..., None]
+        r_ph = (wb * (ia - ib).abs()).sum(-1) / sw
+        cell_w = cell_w * torch.exp(-((r_ph / c.photo_sigma) ** 2))
+        # per-axis texture: mean squared gradient (x constrains x, y constrains y)
+        s2 = blocks(fa["grad2"], B).mean(-1).permute(1, 2, 0)  # [h, w, 2]
+        tau2 = c.texture_tau**2
+        weight = cell_w[..., None] * (s2 / (s2 + tau2) if tau2 > 0 else torch.ones_like(s2))
+        return {"target": target.float(), "weight": weight.clamp(0.0, 1.0).float(), "reflows": 0}
+
+    def _compute_pair(self, a: int, b: int, init_ab: np.ndarray, init_ba: Optional[np.ndarray], reflows: int) -> None:
+        fa, fb = self._frame(a), self._frame(b)
+        if fa["shape"] != fb["shape"]:
+            raise ValueError(f"frames {a} and {b} differ in size: {fa['shape']} vs {fb['shape']}")
+        f_ab = self._flow(fa["u8"], fb["u8"], init_ab)
+        if init_ba is None:  # backward init: the forward flow, negated, at its target (one fixed-point step)
+            t = torch.from_numpy(f_ab).permute(2, 0, 1).to(self.device)
+            Hs, Ws = t.shape[1:]
+            ys, xs = torch.meshgrid(torch.arange(Hs, device=self.device), torch.arange(Ws, device=self.device), indexing="ij")
+            back = -sample(t, torch.stack([xs - t[0], ys - t[1]], -1))
+            init_ba = back.permute(1, 2, 0).cpu().numpy()
+        f_ba = self._flow(fb["u8"], fa["u8"], init_ba)
+        t_ab = torch.from_numpy(f_ab).permute(2, 0, 1).to(self.device)
+        t_ba = torch.from_numpy(f_ba).permute(2, 0, 1).to(self.device)
+        self._pairs[(a, b)] = self._cells(a, b, t_ab, t_ba)
+        self._pairs[(a, b)]["reflows"] = reflows
+        if (b, a) not in self._pairs or reflows > 0:
+            self._pairs[(b, a)] = self._cells(b, a, t_ba, t_ab)
+            self._pairs[(b, a)]["reflows"] = reflows
+
+    def update(self, ii: Tensor, jj: Tensor, coords: Tensor, valid: Tensor) -> FlowRevision:
+        """Flow revision of E edges; see :meth:`dgslam.frontend.update.UpdateOperator.update`.
+
+        ii, jj: [E] long; coords: [E, h, w, 2] induced 1/8-grid coords; valid: [E, h, w] bool.
+        Returns target [E, h, w, 2] and weight [E, h, w, 2] in [0, 1] (damping None).
+        """
+        E = ii.numel()
+        if coords.dim() != 4 or coords.shape[0] != E or coords.shape[-1] != 2:
+            raise ValueError(f"coords must be [E={E}, h, w, 2], got {tuple(coords.shape)}")
+        ia, ja = ii.tolist(), jj.tolist()
+        index = {(a, b): e for e, (a, b) in enumerate(zip(ia, ja))}
+        coords = coords.detach().to(self.device)
+        valid = valid.detach().to(self.device).bool()
+        for e, (a, b) in enumerate(zip(ia, ja)):
+            H, W = self._frame(a)["shape"]
+            if coords.shape[1:3] != (H // 8, W // 8):
+                raise ValueError(f"edge {a}->{b}: coords grid {tuple(coords.shape[1:3])} != 1/8 grid {(H // 8, W // 8)}")
+            cached = self._pairs.get((a, b))
+            if cached is not None:
+                if cached["reflows"] >= self.cfg.max_reflows:
+                    continue
+                conf = (cached["weight"].min(-1).values > 0.5) & valid[e]
+                if not conf.any():
+                    continue
+                dev = (coords[e][conf] - cached["target"][conf]).norm(dim=-1).median()
+                if float(dev) <= self.cfg.reflow_cells:
+                    continue
+            init_ab = self._init_flow(coords[e], valid[e]) if self.cfg.init_from_poses else None
+            r = index.get((b, a))
+            init_ba = self._init_flow(coords[r], valid[r]) if (r is not None and self.cfg.init_from_poses) else None
+            self._compute_pair(a, b, init_ab, init_ba, 0 if cached is None else cached["reflows"] + 1)
+        target = torch.stack([self._pairs[(a, b)]["target"] for a, b in zip(ia, ja)])
+        weight = torch.stack([self._pairs[(a, b)]["weight"] for a, b in zip(ia, ja)])
+        return FlowRevision(target=target, weight=weight)
