@@ -39,7 +39,12 @@ class Frame:
 
 @dataclass(frozen=True)
 class GroundTruth:
-    """Ground-truth camera-to-world poses for evaluation: ``timestamps [N]``, ``poses [N, 4, 4]`` (float64)."""
+    """Ground-truth camera-to-world poses for evaluation: ``timestamps [N]``, ``poses [N, 4, 4]`` (float64).
+
+    ``valid [N]`` bool marks the rows with a usable pose (ScanNet's non-finite poses, frames with no
+    ground truth near them); invalid rows hold NaN. None = all rows valid.
+    """
 
     timestamps: np.ndarray
     poses: np.ndarray
+    valid: Optional[np.ndarray] = None
