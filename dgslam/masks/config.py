@@ -7,20 +7,27 @@ from typing import Literal
 
 @dataclass
 class SemanticConfig:
-    provider: Literal["none", "precomputed", "synthetic", "mediapipe"] = "none"  # semantic prior source: none|precomputed (label maps)|synthetic (generator)|mediapipe
-    folder: str = "semantic_mask"  # precomputed: folder of label maps, relative to the sequence folder
-    format: Literal["labels", "binary"] = "binary"  # precomputed: label ids per pixel, or 0/255 binary masks
-    dynamic_labels: list[int] = field(default_factory=lambda: [12])  # label ids that are dynamic (ADE20K 0-based: person = 12)
+    provider: Literal["none", "precomputed", "synthetic", "mediapipe"] = "none"  # semantic prior source: none|precomputed (label maps)|synthetic (generator's semantic_mask/)|mediapipe (person segmenter)
+    folder: str = "semantic_mask"  # precomputed: folder of label maps, relative to the sequence folder (absolute paths are kept)
+    format: Literal["labels", "binary"] = "binary"  # precomputed: label ids per pixel (PNG 8/16-bit or .npy), or binary masks (> 127 = dynamic)
+    dynamic_labels: list[int] = field(default_factory=lambda: [12])  # format=labels: label ids that are dynamic (ADE20K 0-based: person = 12)
     missing: Literal["error", "warn"] = "error"  # a frame with no mask file: raise, or warn and use an empty mask
+    mediapipe_model: str = "~/.cache/dgslam/models/mediapipe/selfie_segmentation.tflite"  # mediapipe: .tflite model file (scripts/setup_mediapipe.sh extracts it from the mediapipe 0.10.21 wheel)
+    mediapipe_threshold: float = 0.5  # mediapipe: person probability above which a pixel is dynamic, in [0, 1]
 
 
 @dataclass
 class MasksConfig:
     use_depth_warp: bool = True  # depth-warp masks between keyframes (paper eq. 5)
     use_semantic: bool = True  # unite with the semantic prior (paper eq. 6)
-    window: int = 4  # N: keyframes in the sliding window the warp masks are intersected over
-    e_th: float = 0.6  # depth residual threshold; metres for residual=absolute, fraction of depth for relative
-    residual: Literal["absolute", "relative"] = "absolute"  # how the depth residual is measured
-    foreground_only: bool = True  # mark only positive residuals (object in front of the static scene)
-    dilation: int = 0  # pixels; dilation of the fused mask (full resolution)
+    window: int = 4  # N: the last N keyframes the current keyframe is warped into (paper: 4)
+    residual: Literal["absolute", "relative"] = "absolute"  # depth residual r = D_j(p_ij) - z_ij in metres (absolute), or r / z_ij (relative)
+    e_th: float = 0.6  # metres; threshold on the absolute residual (paper: 0.6, metric depth as in the official code)
+    e_th_relative: float = 0.1  # dimensionless fraction of the warped depth z_ij; threshold on the relative residual
+    foreground_only: bool = True  # mark only positive residuals (the pixel's point lies in front of what keyframe j sees)
+    combine: Literal["any", "all", "majority"] = "any"  # window logic: dynamic if any / all / more than half of the voting keyframes say so (any = paper eq. 6, intersection of static masks)
+    sampling: Literal["nearest", "bilinear"] = "nearest"  # how D_j is read at the warped pixel; bilinear uses only valid neighbours
+    search_radius: int = 1  # pixels; D_j is read at every offset within this radius and the smallest |residual| is kept (0 = the warped pixel only)
+    dilation: int = 0  # pixels; radius of the square dilation of the fused mask (full resolution)
+    ba_reduce: Literal["mean", "min"] = "mean"  # 1/8-resolution static weight of a cell: fraction of static pixels (mean) or 1 only if all are static (min)
     semantic: SemanticConfig = field(default_factory=SemanticConfig)  # the semantic prior M_sg

@@ -1,0 +1,123 @@
+"""``MotionMaskGenerator``: the motion mask of a keyframe, as the SLAM loop asks for it (paper section 3.2).
+
+Example::
+
+    gen = MotionMaskGenerator(cfg.masks, intrinsics, device)
+    res = gen.keyframe_mask(depth_i, pose_i, [(depth_j, pose_j), ...], semantic_i)
+    res.fused                  # [H, W] bool, True = dynamic: drop from tracking, mapping, adding
+    gen.static_weight(res.fused)  # [H/8, W/8] in [0, 1]: multiply into the BA confidence weights
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import numpy as np
+import torch
+
+from dgslam.geometry.camera import Intrinsics
+from dgslam.masks.config import MasksConfig
+from dgslam.masks.depth_warp import depth_warp_mask
+from dgslam.masks.fusion import fuse_masks, static_weight_at
+
+Tensor = torch.Tensor
+
+
+@dataclass
+class MaskResult:
+    """Masks of one keyframe, each ``[H, W]`` bool with True = dynamic.
+
+    Attributes:
+        warp: depth-warp mask combined over the window (all False without a window or with
+            ``use_depth_warp: false``).
+        semantic: the semantic prior as used (all False when absent or ``use_semantic: false``).
+        fused: ``warp | semantic``, dilated by ``masks.dilation`` (paper eq. 6).
+        votes: ``[H, W]`` int, how many window keyframes could judge each pixel.
+    """
+
+    warp: Tensor
+    semantic: Tensor
+    fused: Tensor
+    votes: Tensor
+
+
+def _as_tensor(x, device, dtype=None) -> Tensor:
+    if isinstance(x, np.ndarray):
+        x = torch.from_numpy(np.ascontiguousarray(x))
+    return torch.as_tensor(x, device=device, dtype=dtype)
+
+
+class MotionMaskGenerator:
+    """Depth-warp masks over a keyframe window fused with a semantic prior.
+
+    Args:
+        cfg: the ``masks`` config section.
+        intrinsics: the camera of the depth maps passed in.
+        device: where the work is done.
+    """
+
+    def __init__(self, cfg: MasksConfig, intrinsics: Intrinsics, device: torch.device | str = "cpu"):
+        if cfg.window < 1:
+            raise ValueError(f"masks.window = {cfg.window}: must be >= 1")
+        if cfg.search_radius < 0 or cfg.dilation < 0:
+            raise ValueError("masks.search_radius and masks.dilation must be >= 0 pixels")
+        self.cfg = cfg
+        self.intr = intrinsics
+        self.device = torch.device(device)
+
+    @property
+    def threshold(self) -> float:
+        """e_th in the unit of ``masks.residual`` (metres, or a fraction of the depth)."""
+        return self.cfg.e_th if self.cfg.residual == "absolute" else self.cfg.e_th_relative
+
+    def warp_mask(self, depth_i, pose_i, window: Sequence[tuple]) -> tuple[Tensor, Tensor]:
+        """Depth-warp mask of keyframe i over the last ``masks.window`` entries of ``window``.
+
+        Returns (dynamic ``[H, W]`` bool, votes ``[H, W]`` int).
+        """
+        d_i = _as_tensor(depth_i, self.device, torch.float32)
+        H, W = d_i.shape
+        if (H, W) != (self.intr.height, self.intr.width):
+            raise ValueError(f"depth_i is {W}x{H} but the intrinsics are {self.intr.width}x{self.intr.height}")
+        window = list(window)[-self.cfg.window:]
+        if not self.cfg.use_depth_warp or not window:
+            z = torch.zeros((H, W), dtype=torch.long, device=self.device)
+            return torch.zeros((H, W), dtype=torch.bool, device=self.device), z
+        for k, (d, _) in enumerate(window):
+            if tuple(d.shape) != (H, W):
+                raise ValueError(f"window entry {k}: depth is {list(d.shape)}, keyframe i is [{H}, {W}]")
+        depths_j = torch.stack([_as_tensor(d, self.device, torch.float32) for d, _ in window])
+        poses_j = torch.stack([_as_tensor(p, self.device, torch.float64) for _, p in window])
+        res = depth_warp_mask(
+            d_i, _as_tensor(pose_i, self.device, torch.float64), depths_j, poses_j, self.intr,
+            e_th=self.threshold, residual=self.cfg.residual, foreground_only=self.cfg.foreground_only,
+            combine=self.cfg.combine, sampling=self.cfg.sampling, search_radius=self.cfg.search_radius,
+        )
+        return res.dynamic, res.votes
+
+    def keyframe_mask(self, depth_i, pose_i, window: Sequence[tuple], semantic_i=None) -> MaskResult:
+        """Motion mask of keyframe i (paper eq. 6).
+
+        Args:
+            depth_i: ``[H, W]`` metres, 0 = invalid (tensor or numpy).
+            pose_i: ``[4, 4]`` camera-to-world pose of keyframe i.
+            window: ``[(depth_j [H, W], pose_j [4, 4]), ...]`` earlier keyframes, oldest first;
+                the last ``masks.window`` are used.
+            semantic_i: optional ``[H, W]`` bool semantic prior (True = dynamic).
+        Returns:
+            :class:`MaskResult`.
+        """
+        warp, votes = self.warp_mask(depth_i, pose_i, window)
+        H, W = warp.shape
+        if semantic_i is not None and self.cfg.use_semantic:
+            sem = _as_tensor(semantic_i, self.device).to(torch.bool)
+            if tuple(sem.shape) != (H, W):
+                raise ValueError(f"semantic_i is {list(sem.shape)}, depth_i is [{H}, {W}]")
+        else:
+            sem = torch.zeros((H, W), dtype=torch.bool, device=self.device)
+        fused = fuse_masks(warp, sem, self.cfg.dilation)
+        return MaskResult(warp=warp, semantic=sem, fused=fused, votes=votes)
+
+    def static_weight(self, mask: Tensor, factor: int = 8) -> Tensor:
+        """``[ceil(H/f), ceil(W/f)]`` static weight in [0, 1] for the BA (``masks.ba_reduce``)."""
+        return static_weight_at(_as_tensor(mask, self.device), factor, self.cfg.ba_reduce)
