@@ -7,9 +7,42 @@ from dataclasses import dataclass
 @dataclass
 class MappingConfig:
     iters: int = 40  # optimisation iterations per keyframe (paper: 40)
-    w_color: float = 0.9  # lambda_1 of paper eq. 11
-    w_ssim: float = 0.2  # lambda_2 of paper eq. 11
-    w_depth: float = 0.1  # lambda_3 of paper eq. 11
+    frames_per_iter: int = 1  # window keyframes rendered per iteration (taken round-robin, the current keyframe first)
+    window_overlap: int = 2  # earlier keyframes with the largest overlap added to the window (besides the current and last one)
+    overlap_samples: int = 400  # pixels sampled (grid) to measure keyframe overlap
+    downscale: int = 1  # map at 1/downscale of the working resolution (speed)
+    w_color: float = 0.9  # lambda_1 of paper eq. 11 (colour L1)
+    w_ssim: float = 0.2  # lambda_2 of paper eq. 11 (1 - SSIM)
+    w_depth: float = 0.1  # lambda_3 of paper eq. 11 (depth L1, metres)
+    ssim_window: int = 11  # SSIM Gaussian window size, pixels
+    ssim_sigma: float = 1.5  # SSIM Gaussian window standard deviation, pixels
+    lr_means: float = 0.0001  # Adam step size of the Gaussian centres, metres
+    lr_log_scales: float = 0.001  # Adam step size of the log standard deviations
+    lr_quats: float = 0.001  # Adam step size of the (unnormalised) quaternions
+    lr_opacity_logits: float = 0.05  # Adam step size of the opacity logits
+    lr_sh_dc: float = 0.0025  # Adam step size of the degree-0 SH coefficients
+    lr_sh_rest: float = 0.000125  # Adam step size of the degree 1..3 SH coefficients
+    init_opacity: float = 0.1  # opacity of a new Gaussian (paper 3.4)
+    init_knn: int = 3  # new Gaussians' scale = mean distance to this many nearest neighbours (paper 3.4)
+    init_scale_min: float = 0.002  # metres; lower clamp of a new Gaussian's scale
+    init_scale_max: float = 0.1  # metres; upper clamp of a new Gaussian's scale (isolated points)
+    first_radius_factor: float = 0.5  # the first frame's insertion radius is multiplied by this (paper: halved)
+    radius_min: float = 0.02  # metres; insertion radius where the colour gradient is high (dense in texture)
+    radius_max: float = 0.06  # metres; insertion radius where the image is flat (sparse)
+    grad_low: float = 0.01  # colour-gradient magnitude (grey levels per pixel, [0,1] scale) at or below which radius_max is used
+    grad_high: float = 0.1  # colour-gradient magnitude at or above which radius_min is used
+    add_enabled: bool = True  # adaptive adding at keyframes (false: only the first frame initialises the map)
+    unseen_opacity: float = 0.01  # stage 1: pixels with accumulated opacity below this were never seen
+    uniform_stride: int = 4  # stage 1: pixels between uniform samples over never-seen regions
+    add_opacity_threshold: float = 0.5  # stage 2 o_th: under-fitting where accumulated opacity is below this
+    add_depth_threshold: float = 0.05  # stage 2: under-fitting where |rendered - sensor depth| is above this, metres
+    add_stride: int = 1  # stage 2: pixels between candidate under-fitting pixels
+    max_gaussians: int = 300000  # cap on the map size; adding stops (with a warning) when it binds
+    prune_enabled: bool = True  # both pruning stages (false: keep every Gaussian)
     prune_opacity: float = 0.005  # tau_alpha of paper eq. 12
     prune_max_scale: float = 0.4  # tau_s1 of paper eq. 12, metres
     prune_axis_ratio: float = 36.0  # tau_s2 of paper eq. 12
+    recheck_delay: int = 2  # Gaussians added at keyframe k are rechecked at keyframe k + recheck_delay
+    recheck_window: int = 4  # the recheck projects them into this many most recent keyframes
+    recheck_min_observations: int = 2  # fewer consistent observations than this -> removed
+    recheck_depth_tolerance: float = 0.05  # metres; |point z - keyframe depth| below this is a consistent observation

@@ -1,0 +1,239 @@
+"""Mapping (paper 3.4): map initialisation, per-keyframe window optimisation, adaptive adding, two-stage pruning.
+
+One :class:`Mapper` owns the :class:`~dgslam.gaussians.GaussianMap`, its Adam optimiser (one named parameter group
+per raw parameter, learning rates from ``mapping.lr_*``) and the keyframes it has mapped. Per keyframe
+(:meth:`Mapper.map_keyframe`):
+
+1. adaptive adding from the render of the current map at this keyframe (:mod:`dgslam.mapping.adding`); on the
+   first keyframe this is the initialisation (every static pixel is a candidate, radius times
+   ``first_radius_factor``);
+2. ``mapping.iters`` iterations of paper eq. 11 over the window (current, last and most overlapping keyframes);
+3. pruning stage 1 among the Gaussians seen from the current view, and stage 2, the recheck of the Gaussians
+   added ``recheck_delay`` keyframes ago against the last ``recheck_window`` keyframes.
+
+Keyframe poses are not optimised here (the front end and fine tracking own them).
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from dgslam.gaussians.map import GaussianMap
+from dgslam.geometry.camera import Intrinsics
+from dgslam.geometry.se3 import inverse
+from dgslam.mapping import adding, pruning
+from dgslam.mapping.config import MappingConfig
+from dgslam.mapping.keyframe import MapKeyframe
+from dgslam.mapping.losses import mapping_loss
+from dgslam.mapping.window import select_window
+from dgslam.render import render_from_config
+from dgslam.render.config import RenderConfig
+
+Tensor = torch.Tensor
+log = logging.getLogger("dgslam.mapping")
+
+
+@dataclass
+class MappingStats:
+    """What one :meth:`Mapper.map_keyframe` call did."""
+
+    frame_index: int
+    window: list[int] = field(default_factory=list)
+    added_stage1: int = 0
+    added_stage2: int = 0
+    dropped_by_radius: int = 0
+    dropped_by_cap: int = 0
+    pruned_rules: int = 0
+    pruned_recheck: int = 0
+    loss_first: float = float("nan")
+    loss_last: float = float("nan")
+    num_gaussians: int = 0
+
+
+def learning_rates(cfg: MappingConfig) -> dict[str, float]:
+    """The per-group learning rates ``{GaussianMap parameter name: lr}`` from the ``mapping.lr_*`` keys."""
+    return {
+        "means": cfg.lr_means,
+        "log_scales": cfg.lr_log_scales,
+        "quats": cfg.lr_quats,
+        "opacity_logits": cfg.lr_opacity_logits,
+        "sh_dc": cfg.lr_sh_dc,
+        "sh_rest": cfg.lr_sh_rest,
+    }
+
+
+class Mapper:
+    """The Gaussian map and its keyframes at the map resolution ``intr`` (see the module docstring)."""
+
+    def __init__(self, cfg: MappingConfig, render_cfg: RenderConfig, intr: Intrinsics, device: torch.device):
+        self.cfg = cfg
+        self.render_cfg = render_cfg
+        self.intr = intr
+        self.device = device
+        self.gmap = GaussianMap.empty(device=device)
+        self.gmap.make_optimizer(learning_rates(cfg))
+        self.birth = torch.zeros(0, dtype=torch.long, device=device)  # [N] keyframe counter at which each Gaussian was added
+        self.keyframes: dict[int, MapKeyframe] = {}
+        self.order: list[int] = []  # frame indices of mapped keyframes, in order
+        self.cap_warned = 0
+
+    # ------------------------------------------------------------------ bookkeeping
+    def __len__(self) -> int:
+        return len(self.gmap)
+
+    def update_pose(self, frame_index: int, pose_c2w: Tensor) -> None:
+        """Replace the pose of a mapped keyframe (e.g. after a bundle adjustment moved it)."""
+        if frame_index in self.keyframes:
+            self.keyframes[frame_index].pose_c2w = pose_c2w.detach().to(torch.float64).cpu()
+
+    def _remove(self, mask: Tensor) -> int:
+        n = int(mask.sum())
+        if n:
+            self.gmap.remove(mask)
+            self.birth = self.birth[~mask]
+        return n
+
+    def render(self, pose_c2w: Tensor, **kw):
+        """Render the map at camera-to-world ``pose_c2w [4, 4]`` (map resolution)."""
+        T_cw = inverse(pose_c2w.to(torch.float64)).to(device=self.device, dtype=self.gmap.dtype)
+        return render_from_config(self.gmap, self.intr, T_cw, self.render_cfg, **kw)
+
+    # ------------------------------------------------------------------ the per-keyframe step
+    def map_keyframe(self, kf: MapKeyframe) -> MappingStats:
+        """Add ``kf`` to the map: adding, window optimisation, pruning (see the module docstring)."""
+        if kf.rgb.shape[-2:] != (self.intr.height, self.intr.width):
+            raise ValueError(
+                f"keyframe {kf.frame_index}: image {tuple(kf.rgb.shape[-2:])} does not match the map resolution "
+                f"{self.intr.height}x{self.intr.width}"
+            )
+        kf.pose_c2w = kf.pose_c2w.detach().to(torch.float64).cpu()
+        counter = len(self.order)
+        self.keyframes[kf.frame_index] = kf
+        self.order.append(kf.frame_index)
+        stats = MappingStats(frame_index=kf.frame_index)
+        cfg = self.cfg
+
+        if counter == 0 or cfg.add_enabled:
+            self._add(kf, counter, stats, first=(counter == 0 or len(self.gmap) == 0))
+
+        window = select_window(
+            kf.frame_index, self.order[:-1], kf.depth, {k: self.keyframes[k].pose_c2w for k in self.order},
+            self.intr, cfg.window_overlap, cfg.overlap_samples,
+        )
+        stats.window = window
+        self._optimise([self.keyframes[k] for k in window], stats)
+
+        if cfg.prune_enabled and len(self.gmap):
+            with torch.no_grad():
+                seen = self.render(kf.pose_c2w).visible
+                bad = pruning.prune_by_rules(
+                    self.gmap.opacities, self.gmap.scales, seen, cfg.prune_opacity, cfg.prune_max_scale,
+                    cfg.prune_axis_ratio,
+                )
+            stats.pruned_rules = self._remove(bad)
+            stats.pruned_recheck = self._recheck(counter)
+        stats.num_gaussians = len(self.gmap)
+        log.debug("keyframe %d mapped: %s", kf.frame_index, stats)
+        return stats
+
+    # ------------------------------------------------------------------ adding (paper 3.4)
+    def _add(self, kf: MapKeyframe, counter: int, stats: MappingStats, first: bool) -> None:
+        cfg = self.cfg
+        if first:
+            alpha = rdepth = None
+            stride1 = cfg.add_stride  # initialisation: every static pixel is a candidate
+            factor = cfg.first_radius_factor
+        else:
+            with torch.no_grad():
+                out = self.render(kf.pose_c2w)
+            alpha, rdepth = out.alpha.detach(), out.depth.detach()
+            stride1 = cfg.uniform_stride
+            factor = 1.0
+        cand = adding.candidate_pixels(
+            alpha, rdepth, kf.depth, kf.static, cfg.unseen_opacity, stride1, cfg.add_opacity_threshold,
+            cfg.add_depth_threshold, cfg.add_stride,
+        )
+        if cand.pixels.numel() == 0:
+            return
+        radius = adding.insertion_radius(kf.rgb, cfg.radius_min, cfg.radius_max, cfg.grad_low, cfg.grad_high) * factor
+        pts = adding.backproject_pixels(kf.depth, self.intr, kf.pose_c2w.to(kf.depth.device), cand.pixels)
+        pts_np = pts.detach().double().cpu().numpy()
+        r_np = radius.reshape(-1)[cand.pixels].double().cpu().numpy()
+        existing = self.gmap.means.detach().double().cpu().numpy()
+        keep = adding.far_from_existing(pts_np, r_np, existing)
+        keep[keep] = adding.thin_candidates(pts_np[keep], r_np[keep])
+        stats.dropped_by_radius = int((~keep).sum())
+        idx = np.nonzero(keep)[0]
+        room = cfg.max_gaussians - len(self.gmap)
+        if len(idx) > room:
+            stats.dropped_by_cap = len(idx) - max(room, 0)
+            idx = idx[: max(room, 0)]
+            self.cap_warned += 1
+            log.warning(
+                "Gaussian cap mapping.max_gaussians=%d reached at frame %d: %d new Gaussians not added "
+                "(raise mapping.max_gaussians or mapping.radius_min to map more)",
+                cfg.max_gaussians, kf.frame_index, stats.dropped_by_cap,
+            )
+        if len(idx) == 0:
+            return
+        sel = torch.as_tensor(idx, dtype=torch.long, device=pts.device)
+        new_pts = pts[sel]
+        scales = adding.knn_scales(pts_np[idx], existing, cfg.init_knn, cfg.init_scale_min, cfg.init_scale_max)
+        rgb = kf.rgb.reshape(3, -1)[:, cand.pixels[sel]].T
+        params = adding.new_gaussian_params(
+            new_pts.to(self.device, self.gmap.dtype), rgb.to(self.device, self.gmap.dtype),
+            torch.as_tensor(scales, dtype=self.gmap.dtype, device=self.device), cfg.init_opacity,
+        )
+        self.gmap.add(**params)
+        self.birth = torch.cat([self.birth, torch.full((len(idx),), counter, dtype=torch.long, device=self.device)])
+        st = cand.stage[sel]
+        stats.added_stage1 = int((st == 1).sum())
+        stats.added_stage2 = int((st == 2).sum())
+
+    # ------------------------------------------------------------------ optimisation (paper eq. 11)
+    def _optimise(self, window: list[MapKeyframe], stats: MappingStats) -> None:
+        cfg = self.cfg
+        if len(self.gmap) == 0 or cfg.iters <= 0:
+            return
+        opt = self.gmap.optimizer
+        k = 0
+        for it in range(cfg.iters):
+            opt.zero_grad(set_to_none=True)
+            total = 0.0
+            loss = None
+            for _ in range(max(1, min(cfg.frames_per_iter, len(window)))):
+                kf = window[k % len(window)]
+                k += 1
+                out = self.render(kf.pose_c2w)
+                l, _ = mapping_loss(
+                    out.color, out.depth, kf.rgb, kf.depth, kf.static, cfg.w_color, cfg.w_ssim, cfg.w_depth,
+                    cfg.ssim_window, cfg.ssim_sigma,
+                )
+                loss = l if loss is None else loss + l
+                total += float(l)
+            loss.backward()
+            opt.step()
+            if it == 0:
+                stats.loss_first = total
+            stats.loss_last = total
+
+    # ------------------------------------------------------------------ pruning stage 2 (recheck)
+    def _recheck(self, counter: int) -> int:
+        cfg = self.cfg
+        target = counter - cfg.recheck_delay
+        if target < 0:
+            return 0
+        cand = self.birth == target
+        if not bool(cand.any()):
+            return 0
+        ids = self.order[max(0, counter + 1 - cfg.recheck_window): counter + 1]
+        kfs = [self.keyframes[i] for i in ids]
+        remove = pruning.recheck_observations(
+            self.gmap.means.detach(), cand, [k.depth for k in kfs], [k.static for k in kfs],
+            [k.pose_c2w.to(self.device) for k in kfs], self.intr, cfg.recheck_depth_tolerance,
+            cfg.recheck_min_observations,
+        )
+        return self._remove(remove)

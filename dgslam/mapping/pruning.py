@@ -1,0 +1,81 @@
+"""Two-stage Gaussian pruning (paper 3.4, eq. 12).
+
+Stage 1 (:func:`prune_by_rules`): among Gaussians seen from the current view, delete those with opacity below
+``tau_alpha``, largest scale above ``tau_s1`` (metres) or axis ratio max/min above ``tau_s2``.
+
+Stage 2 (:func:`recheck_observations`): newly added Gaussians are projected into the keyframes of a small window;
+an observation is *consistent* when the centre lands inside the image on a static pixel with valid depth and its
+camera depth agrees with the sensor depth there within a tolerance. Occluded observations (sensor depth clearly
+in front of the point) and masked ones count neither way. Too few consistent observations -> removed.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+
+from dgslam.geometry.camera import Intrinsics, project
+from dgslam.geometry.se3 import inverse, transform_points
+
+Tensor = torch.Tensor
+
+
+def prune_by_rules(
+    opacities: Tensor, scales: Tensor, seen: Tensor, tau_alpha: float, tau_s1: float, tau_s2: float
+) -> Tensor:
+    """``[N] bool`` Gaussians to delete: ``seen & (o < tau_alpha | max(s) > tau_s1 | max(s)/min(s) > tau_s2)`` (eq. 12).
+
+    Args: opacities ``[N]`` in (0, 1); scales ``[N, 3]`` metres (activated); seen ``[N]`` bool (visible in the current view).
+    """
+    smax = scales.max(-1).values
+    smin = scales.min(-1).values.clamp_min(1e-12)
+    bad = (opacities < tau_alpha) | (smax > tau_s1) | (smax / smin > tau_s2)
+    return bad & seen
+
+
+def count_consistent_observations(
+    means: Tensor,
+    depths: Sequence[Tensor],
+    statics: Sequence[Tensor],
+    poses_c2w: Sequence[Tensor],
+    intr: Intrinsics,
+    tolerance: float,
+) -> Tensor:
+    """``[N] long`` number of keyframes in which each point ``means [N, 3]`` is consistently observed.
+
+    Per keyframe: ``depths[k] [H, W]`` metres (0 invalid), ``statics[k] [H, W]`` bool, ``poses_c2w[k] [4, 4]``.
+    Nearest-pixel lookup (pixel centres at integers).
+    """
+    counts = torch.zeros(means.shape[0], dtype=torch.long, device=means.device)
+    for depth, static, pose in zip(depths, statics, poses_c2w):
+        H, W = depth.shape
+        pc = transform_points(inverse(pose.to(means.dtype)), means)
+        uv, z = project(pc, intr)
+        u = torch.round(uv[:, 0]).long()
+        v = torch.round(uv[:, 1]).long()
+        inside = (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        uc, vc = u.clamp(0, W - 1), v.clamp(0, H - 1)
+        d = depth[vc, uc]
+        s = static[vc, uc]
+        ok = inside & s & (d > 0) & ((z - d).abs() < tolerance)
+        counts += ok.long()
+    return counts
+
+
+def recheck_observations(
+    means: Tensor,
+    candidates: Tensor,
+    depths: Sequence[Tensor],
+    statics: Sequence[Tensor],
+    poses_c2w: Sequence[Tensor],
+    intr: Intrinsics,
+    tolerance: float,
+    min_observations: int,
+) -> Tensor:
+    """``[N] bool`` Gaussians to delete: the ``candidates [N]`` (bool, newly added) with fewer than ``min_observations`` consistent observations."""
+    remove = torch.zeros_like(candidates)
+    if candidates.any():
+        idx = torch.nonzero(candidates)[:, 0]
+        c = count_consistent_observations(means[idx], depths, statics, poses_c2w, intr, tolerance)
+        remove[idx[c < min_observations]] = True
+    return remove

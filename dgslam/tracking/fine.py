@@ -1,0 +1,144 @@
+"""Fine camera tracking against the Gaussian map (paper 3.3, eq. 8-9).
+
+Starting from the coarse (front-end) pose, the world-to-camera pose is refined by a left twist
+``T_cw = exp([v, w]) @ T_cw0`` (the project's convention, :mod:`dgslam.geometry.se3`) with Adam for
+``tracking.iters`` iterations on
+
+    w_color * L1(colour) + w_depth * L1(depth, valid sensor depth only)
+
+over pixels that are static in the motion mask AND reliable (accumulated opacity > ``tau_track``, eq. 8). The
+reliable mask is taken from the render at the starting pose and held fixed, so the losses of all iterates are
+comparable and the lowest-loss pose is kept.
+
+Fallbacks (each returns the coarse pose with a reason): too few reliable static pixels; the loss exploding
+(non-finite or above ``explode_factor`` x the starting loss); the refined pose jumping further than
+``max_jump_translation`` / ``max_jump_rotation`` from the coarse pose.
+
+Only keyframes are refined by the SLAM loop: a non-keyframe's output pose comes from the front end's trajectory
+filler (relative to its keyframes), so refining it would cost time and change nothing.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import torch
+
+from dgslam.gaussians.map import GaussianMap
+from dgslam.geometry.camera import Intrinsics
+from dgslam.geometry.se3 import inverse, rotation_angle, se3_exp
+from dgslam.mapping.losses import masked_l1
+from dgslam.render import render_from_config
+from dgslam.render.config import RenderConfig
+from dgslam.tracking.config import TrackingConfig
+
+Tensor = torch.Tensor
+log = logging.getLogger("dgslam.tracking")
+
+
+@dataclass
+class TrackingResult:
+    """Outcome of :meth:`FineTracker.track`.
+
+    pose_c2w: ``[4, 4]`` float64 camera-to-world pose to use (refined, or the coarse one on fallback).
+    refined: True when the fine pose was accepted. reason: "" or why the coarse pose was kept.
+    failure: True when the optimisation itself failed (loss exploding, pose jump), not merely skipped.
+    loss_start / loss_best: tracking loss at the coarse pose and at the kept pose. iters: iterations run.
+    reliable_fraction: fraction of the image that is static and reliable.
+    jump_translation (metres) / jump_rotation (radians): refined minus coarse.
+    """
+
+    pose_c2w: Tensor
+    refined: bool
+    reason: str = ""
+    failure: bool = False
+    loss_start: float = float("nan")
+    loss_best: float = float("nan")
+    iters: int = 0
+    reliable_fraction: float = 0.0
+    jump_translation: float = 0.0
+    jump_rotation: float = 0.0
+
+
+def tracking_loss(color: Tensor, depth: Tensor, rgb: Tensor, sensor_depth: Tensor, mask: Tensor, depth_mask: Tensor,
+                  w_color: float, w_depth: float) -> Tensor:
+    """Paper eq. 9 with L1: ``w_color * L1(colour over mask) + w_depth * L1(depth over depth_mask)`` (scalar)."""
+    return w_color * masked_l1(color, rgb, mask) + w_depth * masked_l1(depth, sensor_depth, depth_mask)
+
+
+class FineTracker:
+    """Refines camera poses against a :class:`GaussianMap` rendered at resolution ``intr``."""
+
+    def __init__(self, cfg: TrackingConfig, render_cfg: RenderConfig, intr: Intrinsics, device: torch.device):
+        self.cfg = cfg
+        self.render_cfg = render_cfg
+        self.intr = intr
+        self.device = device
+
+    def track(self, gmap: GaussianMap, rgb: Tensor, depth: Tensor, static: Tensor, pose_c2w: Tensor,
+              frame_index: int = -1) -> TrackingResult:
+        """Refine ``pose_c2w [4, 4]`` (coarse camera-to-world) on ``rgb [3, h, w]``, ``depth [h, w]`` (metres, 0 invalid), ``static [h, w]`` bool."""
+        cfg = self.cfg
+        coarse = pose_c2w.detach().to(torch.float64).cpu()
+        if len(gmap) == 0:
+            return self._fallback(coarse, "the map is empty", frame_index)
+        dt, dev = gmap.dtype, gmap.device
+        T0 = inverse(coarse).to(device=dev, dtype=dt)
+        rgb, depth, static = rgb.to(dev, dt), depth.to(dev, dt), static.to(dev)
+        v = torch.zeros(3, dtype=dt, device=dev, requires_grad=True)
+        w = torch.zeros(3, dtype=dt, device=dev, requires_grad=True)
+        opt = torch.optim.Adam([{"params": [v], "lr": cfg.lr_translation}, {"params": [w], "lr": cfg.lr_rotation}])
+        mask = depth_mask = None
+        best_loss, best_T = math.inf, T0
+        loss_start = math.nan
+        frac = 0.0
+        failure_reason = ""
+        it = 0
+        for it in range(cfg.iters):
+            T = se3_exp(torch.cat([v, w])) @ T0
+            out = render_from_config(gmap, self.intr, T, self.render_cfg, detach_gaussians=True)
+            if mask is None:
+                mask = static & (out.alpha.detach() > cfg.opacity_threshold)
+                frac = float(mask.float().mean())
+                if frac < cfg.min_reliable_fraction:
+                    return self._fallback(
+                        coarse,
+                        f"{frac:.1%} of pixels are static and reliable (< tracking.min_reliable_fraction="
+                        f"{cfg.min_reliable_fraction})", frame_index, reliable_fraction=frac,
+                    )
+                depth_mask = mask & (depth > 0)
+            loss = tracking_loss(out.color, out.depth, rgb, depth, mask, depth_mask, cfg.w_color, cfg.w_depth)
+            lf = float(loss)
+            if it == 0:
+                loss_start = lf
+            if not math.isfinite(lf) or lf > cfg.explode_factor * loss_start:
+                failure_reason = f"loss exploded at iteration {it} ({lf:.4g} from {loss_start:.4g})"
+                break
+            if lf < best_loss:
+                best_loss, best_T = lf, T.detach()
+            if it < cfg.iters - 1:
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+        refined = inverse(best_T.to(torch.float64).cpu())
+        rel = inverse(coarse) @ refined
+        jt = float(rel[:3, 3].norm())
+        jr = float(rotation_angle(rel[:3, :3]))
+        res = dict(loss_start=loss_start, loss_best=best_loss, iters=it + 1, reliable_fraction=frac,
+                   jump_translation=jt, jump_rotation=jr)
+        if jt > cfg.max_jump_translation or jr > cfg.max_jump_rotation:
+            reason = (f"pose jump {jt * 100:.1f} cm / {math.degrees(jr):.2f} deg beyond tracking.max_jump_translation="
+                      f"{cfg.max_jump_translation} m / max_jump_rotation={cfg.max_jump_rotation} rad")
+            return self._fallback(coarse, reason, frame_index, failure=True, **res)
+        if failure_reason:
+            log.warning("frame %d: fine tracking failure: %s; kept the best pose before it", frame_index, failure_reason)
+            return TrackingResult(refined, True, failure_reason, True, **res)
+        return TrackingResult(refined, True, **res)
+
+    def _fallback(self, coarse: Tensor, reason: str, frame_index: int, failure: bool = False, **kw) -> TrackingResult:
+        if failure:
+            log.warning("frame %d: fine tracking failure: %s; coarse pose kept", frame_index, reason)
+        else:
+            log.info("frame %d: coarse pose kept: %s", frame_index, reason)
+        return TrackingResult(coarse, False, reason, failure, **kw)
