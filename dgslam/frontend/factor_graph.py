@@ -1,0 +1,261 @@
+"""The factor graph of the front end: which keyframe pairs (edges) the bundle adjustment uses.
+
+Edges are directed pairs of keyframe FRAME INDICES (ii -> jj: cells of ii matched in jj).
+The selection follows DROID-SLAM's ``factor_graph.add_proximity_factors`` (rewritten):
+neighbour edges to the ``radius + 1`` previous keyframes in both directions, plus proximity
+edges between the newest keyframes and older ones of the window in order of increasing flow
+distance (below ``thresh``), with non-maximum suppression around existing edges, at most
+``max_factors`` edges; the oldest edges are retired when the count is exceeded, and edges older
+than ``max_age`` updates become *inactive*: their last target and weight are kept and still
+enter the bundle adjustment (no new flow is computed for them).
+
+Also here: the motion-mask weighting of residuals (paper eq. 7, Sigma_ij * M) and the 1/8-grid
+downsampling of masks and depths.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+import torch
+import torch.nn.functional as F
+
+Tensor = torch.Tensor
+
+
+# ----------------------------------------------------------------------------- masks and depths on the grid
+def mask_to_cells(static: Tensor, min_static: float, erode_cells: int) -> Tensor:
+    """Full-res static mask ``[H, W]`` (1 static, 0 dynamic; float or bool) -> ``[H/8, W/8]`` cell weights.
+
+    A cell's weight is its static fraction, set to 0 below ``min_static``; ``erode_cells`` > 0 then
+    takes the minimum over a (2e+1)^2 neighbourhood of cells (dynamic regions grow by e cells: flow
+    near a moving object's boundary is unreliable).
+    """
+    m = static.to(torch.float32)[None, None]
+    frac = F.avg_pool2d(m, 8)
+    frac = torch.where(frac >= min_static, frac, torch.zeros_like(frac))
+    if erode_cells > 0:
+        k = 2 * erode_cells + 1
+        frac = -F.max_pool2d(-frac, k, stride=1, padding=erode_cells)
+    return frac[0, 0]
+
+
+def depth_to_cell_disparity(depth: Tensor, min_valid_frac: float, max_spread: float, min_depth: float) -> Tensor:
+    """Sensor depth ``[H, W]`` (metres, 0 invalid) -> inverse depth ``[H/8, W/8]`` (1/m, 0 = no prior).
+
+    A cell gets the mean inverse depth of its valid pixels when at least ``min_valid_frac`` of
+    them are valid and their inverse depths spread (max - min) by at most ``max_spread`` times the
+    mean (cells across a depth edge get no prior).
+    """
+    valid = (depth > min_depth).to(torch.float32)
+    inv = torch.where(depth > min_depth, 1.0 / depth.clamp_min(min_depth), torch.zeros_like(depth)).to(torch.float32)
+    cnt = F.avg_pool2d(valid[None, None], 8)[0, 0]
+    s = F.avg_pool2d(inv[None, None], 8)[0, 0]
+    mean = s / cnt.clamp_min(1e-6)
+    hi = F.max_pool2d(inv[None, None], 8)[0, 0]
+    lo = -F.max_pool2d(torch.where(valid > 0, -inv, torch.full_like(inv, -1e6))[None, None], 8)[0, 0]
+    ok = (cnt >= min_valid_frac) & ((hi - lo) <= max_spread * mean)
+    return torch.where(ok, mean, torch.zeros_like(mean))
+
+
+def sample_cells(grid_values: Tensor, coords: Tensor) -> Tensor:
+    """Bilinear sample of ``grid_values [E, h, w]`` at grid pixel ``coords [E, h, w, 2]`` (0 outside)."""
+    E, h, w = grid_values.shape
+    gx = 2 * coords[..., 0] / max(w - 1, 1) - 1
+    gy = 2 * coords[..., 1] / max(h - 1, 1) - 1
+    g = torch.stack([gx, gy], -1).to(grid_values.dtype)
+    return F.grid_sample(grid_values[:, None], g, mode="bilinear", padding_mode="zeros", align_corners=True)[:, 0]
+
+
+def masked_weight(
+    weight: Tensor,
+    cell_mask: Tensor,
+    ii: Tensor,
+    jj: Optional[Tensor] = None,
+    coords: Optional[Tensor] = None,
+) -> Tensor:
+    """Sigma_ij * M (paper eq. 7): weight ``[E, h, w, 2]`` times the static mask of the SOURCE cells.
+
+    The residual of edge (i -> j) lives on the cells of frame i, so frame i's mask ``M_i`` (cell
+    weights ``cell_mask [N, h, w]``, 1 static) zeroes the residuals of pixels on moving objects.
+    With ``jj`` and ``coords`` (the current induced correspondences, grid pixels) the mask of the
+    target frame j is also sampled where the cell lands: a static point hidden behind a moving
+    object in frame j has no valid correspondence either.
+    """
+    m = cell_mask[ii].to(weight.dtype)
+    if jj is not None and coords is not None:
+        m = m * sample_cells(cell_mask[jj].to(weight.dtype), coords)
+    return weight * m[..., None]
+
+
+# ----------------------------------------------------------------------------- edge bookkeeping
+@dataclass
+class EdgeData:
+    """Edges of the last update: ii, jj [E] frame indices; target, weight [E, h, w, 2] (grid pixels, [0, 1]);
+    coords [E, h, w, 2] the correspondence induced by the poses/depths before that update."""
+
+    ii: Tensor
+    jj: Tensor
+    target: Tensor
+    weight: Tensor
+    coords: Optional[Tensor] = None
+
+
+class FactorGraph:
+    """Active edges (with ages) and inactive edges (frozen target/weight) between keyframes."""
+
+    def __init__(self, max_factors: int, max_age: int, device: torch.device):
+        self.max_factors = max_factors
+        self.max_age = max_age
+        self.device = device
+        self.ii = torch.zeros(0, dtype=torch.long, device=device)
+        self.jj = torch.zeros(0, dtype=torch.long, device=device)
+        self.age = torch.zeros(0, dtype=torch.long, device=device)
+        # inactive edges: their last revision
+        self.ii_inac = torch.zeros(0, dtype=torch.long, device=device)
+        self.jj_inac = torch.zeros(0, dtype=torch.long, device=device)
+        self.target_inac: Optional[Tensor] = None
+        self.weight_inac: Optional[Tensor] = None
+        self.last: Optional[EdgeData] = None
+
+    def __len__(self) -> int:
+        return int(self.ii.numel())
+
+    def pairs(self) -> set[tuple[int, int]]:
+        return set(zip(self.ii.tolist(), self.jj.tolist()))
+
+    def add(self, pairs: list[tuple[int, int]], on_drop: Callable[[Tensor, Tensor], None], remove_old: bool) -> None:
+        """Add new directed edges (duplicates and self-edges ignored); when ``remove_old`` and the
+        total exceeds ``max_factors``, the oldest active edges become inactive."""
+        have = self.pairs()
+        new = []
+        for p in pairs:
+            if p[0] != p[1] and p not in have:
+                have.add(p)
+                new.append(p)
+        if not new:
+            return
+        if remove_old and len(self) + len(new) > self.max_factors:
+            n = len(self) + len(new) - self.max_factors
+            order = torch.argsort(self.age, descending=True, stable=True)[:n]
+            m = torch.zeros(len(self), dtype=torch.bool, device=self.device)
+            m[order] = True
+            self.retire(m, on_drop)
+        t = torch.tensor(new, dtype=torch.long, device=self.device)
+        self.ii = torch.cat([self.ii, t[:, 0]])
+        self.jj = torch.cat([self.jj, t[:, 1]])
+        self.age = torch.cat([self.age, torch.zeros(len(new), dtype=torch.long, device=self.device)])
+
+    def retire(self, mask: Tensor, on_drop: Callable[[Tensor, Tensor], None]) -> None:
+        """Make the active edges in ``mask`` inactive, keeping their last target/weight if known."""
+        if not bool(mask.any()):
+            return
+        ii, jj = self.ii[mask], self.jj[mask]
+        if self.last is not None and self.last.ii.numel():
+            key_last = self.last.ii * 1_000_000 + self.last.jj
+            key = ii * 1_000_000 + jj
+            hit = (key[:, None] == key_last[None, :])
+            has = hit.any(1)
+            src = hit.float().argmax(1)
+            if bool(has.any()):
+                t, w = self.last.target[src[has]], self.last.weight[src[has]]
+                self.ii_inac = torch.cat([self.ii_inac, ii[has]])
+                self.jj_inac = torch.cat([self.jj_inac, jj[has]])
+                self.target_inac = t if self.target_inac is None else torch.cat([self.target_inac, t])
+                self.weight_inac = w if self.weight_inac is None else torch.cat([self.weight_inac, w])
+        on_drop(ii, jj)
+        self._keep(~mask)
+
+    def _keep(self, keep: Tensor) -> None:
+        self.ii, self.jj, self.age = self.ii[keep], self.jj[keep], self.age[keep]
+
+    def retire_old(self, on_drop: Callable[[Tensor, Tensor], None]) -> None:
+        self.retire(self.age > self.max_age, on_drop)
+
+    def remove_frame(self, frame: int, on_drop: Callable[[Tensor, Tensor], None]) -> None:
+        """Delete every edge (active or inactive) touching ``frame``."""
+        m = (self.ii == frame) | (self.jj == frame)
+        if bool(m.any()):
+            on_drop(self.ii[m], self.jj[m])
+            self._keep(~m)
+        if self.ii_inac.numel():
+            k = (self.ii_inac != frame) & (self.jj_inac != frame)
+            self.ii_inac, self.jj_inac = self.ii_inac[k], self.jj_inac[k]
+            self.target_inac, self.weight_inac = self.target_inac[k], self.weight_inac[k]
+
+    def inactive_within(self, frames: set[int]) -> Tensor:
+        """Bool [E_inac]: inactive edges whose both frames are in ``frames``."""
+        if not self.ii_inac.numel():
+            return torch.zeros(0, dtype=torch.bool, device=self.device)
+        fr = torch.tensor(sorted(frames), dtype=torch.long, device=self.device)
+        return torch.isin(self.ii_inac, fr) & torch.isin(self.jj_inac, fr)
+
+
+def _nms_radius(i: int, j: int, nms: int) -> int:
+    # DROID's suppression ball: L1 radius min(|i - j| - 2, nms), at least 0
+    return max(min(abs(i - j) - 2, nms), 0)
+
+
+def select_proximity_edges(
+    num_kf: int,
+    t0: int,
+    t1: int,
+    dist: Tensor,
+    existing: list[tuple[int, int]],
+    radius: int,
+    nms: int,
+    thresh: float,
+    max_factors: int,
+) -> list[tuple[int, int]]:
+    """DROID's edge proposal, on keyframe POSITIONS 0..num_kf-1 (oldest first).
+
+    Args:
+        num_kf: keyframes in the store (t).
+        t0: first source position considered (the newest keyframes are ``[t0, t)``).
+        t1: first target position considered (the window is ``[t1, t)``).
+        dist: [t - t0, t - t1] flow distance (grid pixels) from source to target.
+        existing: current edges as position pairs (suppress proposals near them).
+        radius: neighbour edges go to the ``radius + 1`` previous keyframes.
+        nms: suppression radius (keyframes) around chosen and existing edges.
+        thresh: proximity edges need a distance below this (grid pixels).
+        max_factors: stop proposing once this many edges are proposed.
+    Returns:
+        directed position pairs (both directions of every chosen pair).
+    """
+    t = num_kf
+    d = dist.clone().double()
+    ii = torch.arange(t0, t)[:, None].expand(t - t0, t - t1)
+    jj = torch.arange(t1, t)[None, :].expand(t - t0, t - t1)
+    d[ii - radius < jj] = float("inf")
+    d[d > 100] = float("inf")
+
+    def suppress(i: int, j: int) -> None:
+        r = _nms_radius(i, j, nms)
+        for di in range(-r, r + 1):
+            for dj in range(-r, r + 1):
+                if abs(di) + abs(dj) <= r:
+                    i1, j1 = i + di, j + dj
+                    if t0 <= i1 < t and t1 <= j1 < t:
+                        d[i1 - t0, j1 - t1] = float("inf")
+
+    for i, j in existing:
+        suppress(i, j)
+    es: list[tuple[int, int]] = []
+    for i in range(t0, t):
+        for j in range(max(i - radius - 1, 0), i):
+            es += [(i, j), (j, i)]
+            if t1 <= j:
+                d[i - t0, j - t1] = float("inf")
+    flat = d.flatten()
+    order = torch.argsort(flat, stable=True)
+    for k in order.tolist():
+        if not flat[k] <= thresh:  # also skips inf (suppressed later in this loop)
+            continue
+        if len(es) > max_factors:
+            break
+        i, j = t0 + k // (t - t1), t1 + k % (t - t1)
+        if not d[i - t0, j - t1] <= thresh:
+            continue
+        es += [(i, j), (j, i)]
+        suppress(i, j)
+    return es
