@@ -240,3 +240,61 @@ def test_bad_shapes_raise():
         rasterize(**dict(scene, conics=scene["conics"][:, :2]))
     with pytest.raises(ValueError, match="backend"):
         rasterize(**scene, backend="vulkan")
+
+
+@pytest.mark.skipif(not cpu_kernel.cpu_kernel_available(), reason="CPU rasterizer kernel could not be built")
+def test_cpu_poisoned_buffers_are_fully_overwritten():
+    """NaN-prefilled outputs and gradient records (debug flag) must give the same, finite, results."""
+    scene = make_scene(150, 50, 37, 13, sigma=(0.5, 6.0))  # edge tiles partly outside the image, empty pixels
+    weights = _loss_weights(50, 37, 13)
+    clean_out, clean_grad = _run(lambda **s: cpu_kernel.rasterize_cpu(**s, poison=False), scene, weights,
+                                 torch.float32)
+    out, grad = _run(lambda **s: cpu_kernel.rasterize_cpu(**s, poison=True), scene, weights, torch.float32)
+    for a, b in zip(out, clean_out):
+        assert torch.isfinite(a).all() and torch.equal(a, b)
+    for k in DIFF_KEYS:
+        assert torch.isfinite(grad[k]).all() and torch.equal(grad[k], clean_grad[k]), k
+
+
+@pytest.mark.skipif(not cpu_kernel.cpu_kernel_available(), reason="CPU rasterizer kernel could not be built")
+def test_cpu_agrees_with_torch_on_larger_scene():
+    scene = make_scene(3000, 160, 120, 99, sigma=(0.5, 8.0), margin=0.1)
+    weights = _loss_weights(160, 120, 99)
+    t_out, t_grad = _run(lambda **s: rasterize(**s, backend="torch"), scene, weights, torch.float32)
+    c_out, c_grad = _run(lambda **s: rasterize(**s, backend="cpu"), scene, weights, torch.float32)
+    _assert_outputs_close(c_out, t_out, label="cpu-vs-torch")
+    _assert_grads_close(c_grad, t_grad, label="cpu-vs-torch")
+
+
+def test_cpu_rejects_non_cpu_tensors_clearly():
+    scene = make_scene(3, 8, 8, 0)
+    scene["means2d"] = scene["means2d"].to("meta")
+    with pytest.raises(ValueError, match="means2d"):
+        cpu_kernel.rasterize_cpu(**scene)
+
+
+def test_cpu_backend_without_compiler_falls_back_with_one_warning(tmp_path):
+    """No usable compiler: backend='cpu' must warn once and give the torch result (checked in a fresh process)."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import warnings, torch\n"
+        "warnings.simplefilter('always')\n"
+        "from dgslam.render.rasterize import rasterize\n"
+        "s = dict(means2d=torch.tensor([[3.0, 2.0]]), conics=torch.tensor([[0.5, 0.0, 0.5]]),\n"
+        "         colors=torch.ones(1, 3), opacities=torch.tensor([0.8]), depths=torch.ones(1),\n"
+        "         radii=torch.tensor([4], dtype=torch.int32), width=7, height=5, background=torch.zeros(3))\n"
+        "with warnings.catch_warnings(record=True) as w:\n"
+        "    warnings.simplefilter('always')\n"
+        "    a = rasterize(**s, backend='cpu'); b = rasterize(**s, backend='cpu')\n"
+        "n = sum('could not be built' in str(x.message) for x in w)\n"
+        "ref = rasterize(**s, backend='torch')\n"
+        "assert n == 1, n\n"
+        "assert all(torch.equal(x, y) for x, y in zip(a, ref))\n"
+        "print('OK')\n"
+    )
+    env = dict(os.environ, CXX=str(tmp_path / "no-such-compiler"), DGSLAM_EXT_DIR=str(tmp_path / "ext"))
+    res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0 and "OK" in res.stdout, res.stdout + res.stderr

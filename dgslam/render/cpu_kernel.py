@@ -68,3 +68,64 @@ def load_kernel():
 def cpu_kernel_available() -> bool:
     """True when the compiled CPU rasterizer can be used (builds it on first call)."""
     return load_kernel() is not None
+
+
+class _RasterizeCPU(torch.autograd.Function):
+    """Autograd wrapper: C++ forward, hand-written C++ backward (background gradient computed here)."""
+
+    @staticmethod
+    def forward(ctx, means2d, conics, colors, opacities, depths, background, radii, width, height, poison):
+        ext = load_kernel()
+        color, dsum, acc, t_final, last, tile_offsets, tile_ids = ext.forward(
+            means2d, conics, colors, opacities, depths, radii, background, width, height, poison
+        )
+        ctx.save_for_backward(means2d, conics, colors, opacities, depths, background, radii)
+        ctx.extra = (t_final, last, tile_offsets, tile_ids)
+        ctx.size = (width, height)
+        ctx.poison = poison
+        return color, dsum, acc
+
+    @staticmethod
+    def backward(ctx, g_color, g_dsum, g_alpha):
+        means2d, conics, colors, opacities, depths, background, radii = ctx.saved_tensors
+        t_final, last, tile_offsets, tile_ids = ctx.extra
+        width, height = ctx.size
+        f = lambda g, shape: (torch.zeros(shape) if g is None else g.to(torch.float32).contiguous())  # noqa: E731
+        g_color = f(g_color, (3, height, width))
+        g_dsum = f(g_dsum, (height, width))
+        g_alpha = f(g_alpha, (height, width))
+        gm, gq, gc, go, gz = load_kernel().backward(
+            means2d, conics, colors, opacities, depths, radii, background, width, height,
+            tile_offsets, tile_ids, t_final, last, g_color, g_dsum, g_alpha, ctx.poison,
+        )
+        g_bg = (g_color * t_final[None]).sum(dim=(1, 2)) if ctx.needs_input_grad[5] else None
+        return gm, gq, gc, go, gz, g_bg, None, None, None, None
+
+
+def rasterize_cpu(
+    means2d: Tensor,
+    conics: Tensor,
+    colors: Tensor,
+    opacities: Tensor,
+    depths: Tensor,
+    radii: Tensor,
+    width: int,
+    height: int,
+    background: Tensor,
+    poison: bool = False,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The compiled CPU rasterizer (see :func:`dgslam.render.rasterize.rasterize`), float32 on the CPU.
+
+    Inputs of other float dtypes are cast to float32 (gradients flow back through the cast); outputs are float32.
+    ``poison`` (debug) pre-fills every output and gradient buffer with NaN to prove the kernel writes all of it.
+    """
+    for name, t in (("means2d", means2d), ("conics", conics), ("colors", colors), ("opacities", opacities),
+                    ("depths", depths), ("background", background), ("radii", radii)):
+        if t.device.type != "cpu":
+            raise ValueError(f"rasterize(backend='cpu'): {name} is on {t.device}; the CPU kernel needs CPU tensors "
+                             "(use backend='torch' or 'gsplat' on other devices)")
+    c = lambda t: t.to(torch.float32).contiguous()  # noqa: E731
+    return _RasterizeCPU.apply(
+        c(means2d), c(conics), c(colors), c(opacities), c(depths), c(background),
+        radii.to(torch.int32).contiguous(), int(width), int(height), bool(poison),
+    )
