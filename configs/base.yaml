@@ -65,6 +65,41 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
     affine_ridge: 0.01  # ridge on the slopes of the per-cell affine flow fit (pixels^-2 per unit weight)
     reflow_cells: 1.0  # 1/8-grid px; recompute a cached pair when the induced coords' median distance exceeds this
     max_reflows: 1  # times a pair's flow may be recomputed from newer induced coords
+  filter_thresh: 12.0  # working-res pixels; a frame becomes a keyframe candidate when its mean flow to the last keyframe exceeds this
+  keyframe_thresh: 2.0  # 1/8-grid pixels; the second-newest keyframe is removed when its flow distance to the one before is below this
+  beta: 0.3  # weight of the full flow vs the translation-only flow in the flow distance (DROID's beta)
+  motion_model: constant_velocity  # initial pose of a new frame: extrapolate the last motion, or repeat the last pose
+  frontend_window: 25  # keyframes; proximity edges reach back this far
+  frontend_radius: 2  # every new keyframe gets edges (both ways) to its frontend_radius + 1 predecessors
+  frontend_nms: 1  # keyframes; non-maximum suppression radius around existing/chosen edges
+  frontend_thresh: 12.0  # 1/8-grid pixels; proximity edges need a flow distance below this
+  proximity_sources: 5  # the newest keyframes that get proximity edges on each new keyframe
+  max_factors: 48  # most active edges; the oldest are retired beyond it
+  max_age: 25  # updates; older active edges become inactive (frozen target/weight, still in BA)
+  use_inactive: true  # inactive edges within the window still enter the BA
+  iters1: 4  # update+BA rounds for a new keyframe before the redundancy check
+  iters2: 2  # further rounds when the keyframe is kept
+  ba_iters: 2  # Gauss-Newton steps per update round
+  ba_lm: 0.0001  # relative LM damping on the pose diagonal
+  ba_ep: 0.1  # absolute LM damping on the pose diagonal (grid px^2 per unit twist^2)
+  ba_disp_damping: 0.0001  # added to the inverse-depth diagonal (with DROID's eta when the operator gives it)
+  ba_fixed_poses: 1  # the oldest poses of every BA window are held fixed (the gauge)
+  depth_prior_weight: 1.0  # alpha of the RGB-D prior alpha (1/D - d)^2, relative to squared grid-pixel residuals, per (1/m)^2
+  depth_cell_min_valid: 0.5  # a grid cell gets a sensor-depth prior when at least this fraction of its pixels has depth
+  depth_cell_max_spread: 0.1  # ... and its pixels' inverse depths spread by at most this fraction of their mean
+  min_depth: 0.1  # metres; points closer to a camera are not valid correspondences
+  min_disp: 0.001  # 1/m; inverse depths are clamped to at least this (1 km)
+  mask_min_static: 0.5  # a cell whose static fraction is below this gets weight 0 (else its fraction)
+  mask_erode_cells: 0  # grow dynamic regions by this many cells before weighting
+  mask_target_frame: true  # also weight by the target frame's mask where the cell lands (occlusion by movers)
+  filler_rounds: 2  # update + pose-only BA rounds placing a non-keyframe against its keyframe
+  filler_ba_iters: 3  # Gauss-Newton steps per filler round
+  global_ba: false  # finalize() runs a BA over all keyframes before filling in the trajectory
+  global_ba_rounds: 4  # update+BA rounds of the global BA
+  global_ba_thresh: 20.0  # 1/8-grid pixels; proximity edges of the global BA (DROID's backend_thresh on TUM)
+  global_ba_radius: 2  # neighbour edges of the global BA
+  global_ba_nms: 3  # non-maximum suppression radius of the global BA (DROID's backend_nms)
+  global_ba_factors_per_keyframe: 16  # edge budget of the global BA per keyframe
 tracking:  # fine Gaussian tracking (dgslam.tracking), paper 3.3
   enabled: true  # fine tracking against the map; false = coarse pose only
   iters: 20  # optimisation iterations per frame (paper: 20)
@@ -77,6 +112,7 @@ tracking:  # fine Gaussian tracking (dgslam.tracking), paper 3.3
   min_reliable_fraction: 0.1  # fewer reliable static pixels than this fraction of the image -> keep the coarse pose
   max_jump_translation: 0.05  # metres; refined pose further than this from the coarse pose -> failure, coarse pose kept
   max_jump_rotation: 0.05  # radians; refined rotation further than this from the coarse one -> failure, coarse pose kept
+  keyframe_every: 5  # without the front end (frontend.enabled: false): every n-th frame is a keyframe (mapped); every frame is fine-tracked from a constant-velocity start
   explode_factor: 4.0  # loss above this multiple of the starting loss (or non-finite) -> stop, failure logged
 mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   iters: 40  # optimisation iterations per keyframe (paper: 40)

@@ -27,3 +27,43 @@ class FrontendConfig:
     enabled: bool = True  # coarse tracking; false = constant-velocity initial poses
     weights: Optional[str] = None  # path to droid.pth; null = the weight-free classical flow
     classical: ClassicalFlowConfig = field(default_factory=ClassicalFlowConfig)  # the weight-free flow operator (dgslam.frontend.classical)
+    # --- motion filter and keyframes (DROID-SLAM's TUM settings as the start; its grid-pixel thresholds x 8 where in working-res px)
+    filter_thresh: float = 12.0  # working-res pixels; a frame becomes a keyframe candidate when its mean flow to the last keyframe exceeds this
+    keyframe_thresh: float = 2.0  # 1/8-grid pixels; the second-newest keyframe is removed when its flow distance to the one before is below this
+    beta: float = 0.3  # weight of the full flow vs the translation-only flow in the flow distance (DROID's beta)
+    motion_model: Literal["constant_velocity", "static"] = "constant_velocity"  # initial pose of a new frame: extrapolate the last motion, or repeat the last pose
+    # --- factor graph (edges of the sliding window)
+    frontend_window: int = 25  # keyframes; proximity edges reach back this far
+    frontend_radius: int = 2  # every new keyframe gets edges (both ways) to its frontend_radius + 1 predecessors
+    frontend_nms: int = 1  # keyframes; non-maximum suppression radius around existing/chosen edges
+    frontend_thresh: float = 12.0  # 1/8-grid pixels; proximity edges need a flow distance below this
+    proximity_sources: int = 5  # the newest keyframes that get proximity edges on each new keyframe
+    max_factors: int = 48  # most active edges; the oldest are retired beyond it
+    max_age: int = 25  # updates; older active edges become inactive (frozen target/weight, still in BA)
+    use_inactive: bool = True  # inactive edges within the window still enter the BA
+    iters1: int = 4  # update+BA rounds for a new keyframe before the redundancy check
+    iters2: int = 2  # further rounds when the keyframe is kept
+    # --- dense bundle adjustment (dgslam.frontend.ba)
+    ba_iters: int = 2  # Gauss-Newton steps per update round
+    ba_lm: float = 1e-4  # relative LM damping on the pose diagonal
+    ba_ep: float = 0.1  # absolute LM damping on the pose diagonal (grid px^2 per unit twist^2)
+    ba_disp_damping: float = 1e-4  # added to the inverse-depth diagonal (with DROID's eta when the operator gives it)
+    ba_fixed_poses: int = 1  # the oldest poses of every BA window are held fixed (the gauge)
+    depth_prior_weight: float = 1.0  # alpha of the RGB-D prior alpha (1/D - d)^2, relative to squared grid-pixel residuals, per (1/m)^2
+    depth_cell_min_valid: float = 0.5  # a grid cell gets a sensor-depth prior when at least this fraction of its pixels has depth
+    depth_cell_max_spread: float = 0.1  # ... and its pixels' inverse depths spread by at most this fraction of their mean
+    min_depth: float = 0.1  # metres; points closer to a camera are not valid correspondences
+    min_disp: float = 1e-3  # 1/m; inverse depths are clamped to at least this (1 km)
+    # --- motion masks in the BA (paper eq. 7, Sigma_ij * M)
+    mask_min_static: float = 0.5  # a cell whose static fraction is below this gets weight 0 (else its fraction)
+    mask_erode_cells: int = 0  # grow dynamic regions by this many cells before weighting
+    mask_target_frame: bool = True  # also weight by the target frame's mask where the cell lands (occlusion by movers)
+    # --- non-keyframes (trajectory filler) and the final global BA
+    filler_rounds: int = 2  # update + pose-only BA rounds placing a non-keyframe against its keyframe
+    filler_ba_iters: int = 3  # Gauss-Newton steps per filler round
+    global_ba: bool = False  # finalize() runs a BA over all keyframes before filling in the trajectory
+    global_ba_rounds: int = 4  # update+BA rounds of the global BA
+    global_ba_thresh: float = 20.0  # 1/8-grid pixels; proximity edges of the global BA (DROID's backend_thresh on TUM)
+    global_ba_radius: int = 2  # neighbour edges of the global BA
+    global_ba_nms: int = 3  # non-maximum suppression radius of the global BA (DROID's backend_nms)
+    global_ba_factors_per_keyframe: int = 16  # edge budget of the global BA per keyframe
