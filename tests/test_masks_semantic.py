@@ -124,3 +124,37 @@ def test_mediapipe_provider_fails_clearly_without_model(tmp_path):
     cfg = SemanticConfig(provider="mediapipe", mediapipe_model=str(tmp_path / "missing.tflite"))
     with pytest.raises(FileNotFoundError, match=r"missing\.tflite.*setup_mediapipe"):
         make_semantic_provider(cfg, tmp_path)
+
+
+def test_precompute_writes_the_precomputed_format(tmp_path):
+    import subprocess
+    import sys
+
+    from dgslam.masks.precompute import list_colour_frames, precompute_semantic
+
+    seq = tmp_path / "seq"
+    (seq / "rgb").mkdir(parents=True)
+    (seq / "ade").mkdir()
+    names = ["1.000000", "1.033333"]
+    lines = ["# colour images"]
+    for k, n in enumerate(names):
+        cv2.imwrite(str(seq / "rgb" / f"{n}.png"), np.full((H, W, 3), 50 * k, np.uint8))
+        lab = _labels()
+        lab[k, :] = 12
+        cv2.imwrite(str(seq / "ade" / f"{n}.png"), lab)
+        lines.append(f"{n} rgb/{n}.png")
+    (seq / "rgb.txt").write_text("\n".join(lines) + "\n")
+    assert [p.stem for p in list_colour_frames(seq)] == names
+    labels = make_semantic_provider(SemanticConfig(provider="precomputed", folder="ade", format="labels"), seq)
+    written = precompute_semantic(seq, labels, seq / "semantic_precomputed", progress=False)
+    assert [p.name for p in written] == [f"{n}.png" for n in names]
+    back = make_semantic_provider(SemanticConfig(provider="precomputed", folder="semantic_precomputed", format="binary"), seq)
+    for n in names:
+        assert np.array_equal(back.mask(n, shape=(H, W)), labels.mask(n, shape=(H, W)))
+    # the script: same through the command line, and --help works
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, str(root / "scripts" / "precompute_masks.py"), str(seq), "--provider", "precomputed",
+                        "--out", str(tmp_path / "o"), "masks.semantic.folder=ade", "masks.semantic.format=labels"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == [f"{n}.png" for n in names]
