@@ -1,0 +1,5 @@
+# TUM RGB-D rgbd_dataset_freiburg3_walking_rpy (fr3 camera).
+inherit_from: tum.yaml
+data:
+  sequence: tum/rgbd_dataset_freiburg3_walking_rpy
+  camera: fr3
