@@ -1,0 +1,244 @@
+"""Build the world of a preset and write a sequence in the TUM layout (plus masks, static cloud, mesh, manifest).
+
+Output folder::
+
+    rgb.txt depth.txt groundtruth.txt      TUM lists; groundtruth = camera-to-world "t tx ty tz qx qy qz qw"
+    rgb/<t>.png depth/<t>.png              8-bit RGB, 16-bit depth (depth_scale units per metre, 0 = invalid)
+    dynamic_mask/<t>.png                   255 where the pixel sees a moving object (person, balloon, box)
+    semantic_mask/<t>.png                  255 where the person prior says "person" (balloons and boxes never)
+    static_points.ply static_mesh.ply      static scene only, metres, world frame of groundtruth.txt
+    manifest.json                          preset, seed, intrinsics, generator version, per-frame coverage
+
+Random streams are keyed by (seed, purpose[, frame]) so each frame can be rendered on its own
+and the same preset + seed give byte-identical files.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from dgslam.config import load_typed, to_dict
+from dgslam.data.synthetic.actors import KIND_BALLOON, KIND_BOX, KIND_NAMES, KIND_PERSON, Balloon, MovingBox, Person
+from dgslam.data.synthetic.config import SyntheticPreset
+from dgslam.data.synthetic.materials import MaterialTable
+from dgslam.data.synthetic.mesh import sample_surface, write_mesh_ply, write_point_ply
+from dgslam.data.synthetic.render import Renderer, RenderOutput, merge_parts
+from dgslam.data.synthetic.scene import StaticScene, build_room
+from dgslam.data.synthetic.sensor import measure_color, measure_depth, semantic_prior
+from dgslam.data.synthetic.texture import SolidTexture
+from dgslam.data.synthetic.trajectory import camera_trajectory
+from dgslam.geometry.camera import Intrinsics
+from dgslam.geometry.se3 import rotmat_to_quat
+from dgslam.utils.io import write_bytes_atomic, write_json_atomic, write_text_atomic
+
+GENERATOR_VERSION = "1.0"
+PRESET_DIR = Path(__file__).resolve().parents[3] / "configs" / "synthetic"
+TUM_FR3 = Intrinsics(fx=535.4, fy=539.2, cx=320.1, cy=247.6, width=640, height=480)
+
+# purposes of the random streams
+_RNG_CAMERA, _RNG_ACTORS, _RNG_POINTS, _RNG_SENSOR = 1, 2, 3, 4
+
+
+def preset_path(preset: str | os.PathLike) -> Path:
+    """A preset name ("walking_xyz") or a YAML path -> the YAML path."""
+    p = Path(preset).expanduser()
+    if p.suffix in (".yaml", ".yml") or p.is_file():
+        return p
+    cand = PRESET_DIR / f"{preset}.yaml"
+    if not cand.is_file():
+        known = ", ".join(sorted(x.stem for x in PRESET_DIR.glob("*.yaml") if not x.stem.startswith("_")))
+        raise FileNotFoundError(f"no synthetic preset named {preset!r} (looked at {cand}); known presets: {known}")
+    return cand
+
+
+def load_preset(preset: str | os.PathLike, overrides=()) -> SyntheticPreset:
+    """Load a preset by name or path with ``key.sub=value`` overrides; ``name`` defaults to the file stem."""
+    path = preset_path(preset)
+    cfg = load_typed(SyntheticPreset, path, list(overrides))
+    if not cfg.name:
+        cfg.name = path.stem
+    if cfg.num_frames < 1:
+        raise ValueError(f"{path}: num_frames must be >= 1, got {cfg.num_frames}")
+    return cfg
+
+
+def intrinsics_of(cfg: SyntheticPreset) -> Intrinsics:
+    """TUM fr3 intrinsics scaled to the preset's resolution."""
+    s = cfg.sensor
+    return TUM_FR3 if (s.width, s.height) == (640, 480) else TUM_FR3.scaled(s.width, s.height)
+
+
+@dataclass
+class World:
+    """Everything needed to render any frame of a preset."""
+
+    cfg: SyntheticPreset
+    intr: Intrinsics
+    times: np.ndarray  # [N] seconds
+    poses: np.ndarray  # [N, 4, 4] camera-to-world
+    static: StaticScene
+    renderer: Renderer
+    actors: list  # [(kind, actor)]
+
+
+def build_world(cfg: SyntheticPreset) -> World:
+    n = cfg.num_frames
+    times = cfg.sensor.t0 + np.arange(n) / cfg.sensor.fps
+    duration = float(times[-1] - times[0])
+    mats = MaterialTable(np.random.default_rng([cfg.room.scene_seed, 11]))
+    actor_rng = np.random.default_rng([cfg.seed, _RNG_ACTORS])
+    people = [Person(p, mats, duration, actor_rng) for p in cfg.people]
+    actors = [(KIND_PERSON, p) for p in people]
+    actors += [(KIND_BALLOON, Balloon(b, mats, duration, actor_rng)) for b in cfg.balloons]
+    actors += [(KIND_BOX, MovingBox(b, mats, duration, actor_rng)) for b in cfg.boxes]
+    chairs = [c for c in (p.chair() for p in people) if c is not None]
+    static = build_room(cfg.room, chairs, mats)
+    texture = SolidTexture(cfg.room.scene_seed, cfg.room.texture_scale)
+    X, Y, Z = cfg.room.size
+    renderer = Renderer(static, mats.arrays(), texture, light=np.array([X / 2, Y / 2, Z - 0.05]))
+    poses = camera_trajectory(cfg.camera, times, np.random.default_rng([cfg.seed, _RNG_CAMERA]))
+    return World(cfg, intrinsics_of(cfg), times, poses, static, renderer, actors)
+
+
+def render_view(world: World, i: int, dynamic: bool = True, T_wc: np.ndarray | None = None) -> RenderOutput:
+    """Noise-free render of frame ``i`` (its time and pose, or ``T_wc``), with or without the moving objects."""
+    t = float(world.times[i] - world.times[0])
+    geo = None
+    if dynamic and world.actors:
+        geo = merge_parts([(kind, k + 1, a.parts(t)) for k, (kind, a) in enumerate(world.actors)])
+    return world.renderer.render(world.poses[i] if T_wc is None else T_wc, world.intr, geo)
+
+
+@dataclass
+class FrameImages:
+    rgb: np.ndarray  # [H, W, 3] uint8
+    depth: np.ndarray  # [H, W] uint16
+    dynamic: np.ndarray  # [H, W] uint8, 255 = moving object
+    semantic: np.ndarray  # [H, W] uint8, 255 = person prior
+    kind: np.ndarray  # [H, W] int8 KIND_* (noise free)
+
+
+def frame_images(world: World, i: int) -> FrameImages:
+    """Render frame ``i`` through the sensor model."""
+    cfg = world.cfg
+    r = render_view(world, i)
+    rng = np.random.default_rng([cfg.seed, _RNG_SENSOR, i])
+    depth = measure_depth(r.depth, cfg.sensor, rng)
+    rgb = measure_color(r.rgb, cfg.sensor, rng)
+    dyn = ((r.kind > 0) * 255).astype(np.uint8)
+    sem = semantic_prior(r.kind == KIND_PERSON, cfg.prior, rng)
+    return FrameImages(rgb, depth, dyn, sem, r.kind)
+
+
+def _png(path: Path, img: np.ndarray) -> None:
+    if img.ndim == 3:
+        img = img[..., ::-1]  # RGB -> BGR for OpenCV
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(img), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise IOError(f"could not encode {path}")
+    write_bytes_atomic(path, buf.tobytes())
+
+
+def write_static_geometry(world: World, out: Path) -> int:
+    """Write ``static_points.ply`` (with normals and albedo colours) and ``static_mesh.ply``; -> point count."""
+    cfg = world.cfg
+    st = world.static
+    rng = np.random.default_rng([cfg.seed, _RNG_POINTS])
+    pts, nrm, tri = sample_surface(st.mesh, cfg.static_points_spacing, rng)
+    col = np.zeros((len(pts), 3), np.uint8)
+    step = 500_000
+    for a in range(0, len(pts), step):
+        b = min(a + step, len(pts))
+        alb = world.renderer.texture.albedo(pts[a:b].astype(np.float32), st.material[tri[a:b]], world.renderer.materials)
+        col[a:b] = np.round(alb * 255).astype(np.uint8)
+    write_point_ply(out / "static_points.ply", pts, nrm, col)
+    write_mesh_ply(out / "static_mesh.ply", st.mesh, st.obj)
+    return len(pts)
+
+
+def _ts(t: float) -> str:
+    return f"{t:.6f}"
+
+
+def write_sequence(cfg: SyntheticPreset, out: Path, progress: bool = True) -> dict:
+    """Render ``cfg`` into the (existing, empty) folder ``out``; returns the manifest."""
+    from tqdm import tqdm
+
+    world = build_world(cfg)
+    for sub in ("rgb", "depth", "dynamic_mask", "semantic_mask"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    n_points = write_static_geometry(world, out)
+    rgb_lines = ["# color images", "# synthetic dgslam sequence", "# timestamp filename"]
+    depth_lines = ["# depth maps", "# synthetic dgslam sequence", "# timestamp filename"]
+    gt_lines = ["# ground truth trajectory (camera-to-world)", "# synthetic dgslam sequence", "# timestamp tx ty tz qx qy qz qw"]
+    quats = rotmat_to_quat(torch.from_numpy(world.poses[:, :3, :3])).numpy()
+    coverage = {name: [] for k, name in KIND_NAMES.items() if k > 0}
+    coverage["dynamic"] = []
+    coverage["valid_depth"] = []
+    for i in tqdm(range(cfg.num_frames), desc=f"synthetic {cfg.name}", unit="frame", disable=not progress):
+        f = frame_images(world, i)
+        ts = _ts(world.times[i])
+        _png(out / "rgb" / f"{ts}.png", f.rgb)
+        _png(out / "depth" / f"{ts}.png", f.depth)
+        _png(out / "dynamic_mask" / f"{ts}.png", f.dynamic)
+        _png(out / "semantic_mask" / f"{ts}.png", f.semantic)
+        rgb_lines.append(f"{ts} rgb/{ts}.png")
+        depth_lines.append(f"{ts} depth/{ts}.png")
+        t, q = world.poses[i, :3, 3], quats[i]
+        gt_lines.append(ts + " " + " ".join(f"{x:.9f}" for x in (*t, *q)))
+        for k, name in KIND_NAMES.items():
+            if k > 0:
+                coverage[name].append(round(float((f.kind == k).mean()), 5))
+        coverage["dynamic"].append(round(float((f.dynamic > 0).mean()), 5))
+        coverage["valid_depth"].append(round(float((f.depth > 0).mean()), 5))
+    write_text_atomic(out / "rgb.txt", "\n".join(rgb_lines) + "\n")
+    write_text_atomic(out / "depth.txt", "\n".join(depth_lines) + "\n")
+    write_text_atomic(out / "groundtruth.txt", "\n".join(gt_lines) + "\n")
+    it = world.intr
+    manifest = {
+        "preset": cfg.name,
+        "seed": cfg.seed,
+        "generator_version": GENERATOR_VERSION,
+        "num_frames": cfg.num_frames,
+        "fps": cfg.sensor.fps,
+        "depth_scale": cfg.sensor.depth_scale,
+        "intrinsics": {"fx": it.fx, "fy": it.fy, "cx": it.cx, "cy": it.cy, "width": it.width, "height": it.height},
+        "world": "z up; room spans [0, size] metres; groundtruth.txt holds camera-to-world poses (OpenCV camera axes)",
+        "static_points": n_points,
+        "mask_labels": {"dynamic_mask": "255 = person, balloon or box", "semantic_mask": "255 = person (prior)"},
+        "coverage_mean": {k: round(float(np.mean(v)), 5) for k, v in coverage.items()},
+        "coverage_max": {k: round(float(np.max(v)), 5) for k, v in coverage.items()},
+        "coverage_per_frame": coverage,
+        "config": to_dict(cfg),
+    }
+    write_json_atomic(out / "manifest.json", manifest)
+    return manifest
+
+
+def generate_sequence(cfg: SyntheticPreset, out_dir: str | os.PathLike, overwrite: bool = False, progress: bool = True) -> Path:
+    """Render into a temporary sibling folder, then rename it to ``out_dir`` (so a crash leaves no half sequence).
+
+    Raises:
+        FileExistsError: ``out_dir`` exists and is not empty, and ``overwrite`` is false.
+    """
+    out = Path(out_dir).expanduser().resolve()
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise FileExistsError(f"{out} exists and is not empty (pass overwrite / --overwrite to replace it)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp-"))
+    try:
+        write_sequence(cfg, tmp, progress)
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return out
