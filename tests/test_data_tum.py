@@ -264,3 +264,19 @@ def test_load_sequence_config_and_synthetic_hook(tmp_path, monkeypatch):
     seq = load_sequence(cfg)
     assert calls == dict(preset=cfg.synthetic_preset, seed=7, num_frames=6, cache_dir=str(tmp_path / "c"), overrides=["scene.people=2"])
     assert seq.intrinsics == SMALL and len(seq) == 6 and seq.ground_truth is not None
+
+
+def test_tum_config_files():
+    from dgslam.slam.config import load_slam_config
+
+    root = Path(__file__).resolve().parents[1] / "configs" / "tum"
+    expect = {
+        "walking_xyz": ("freiburg3_walking_xyz", "fr3"), "walking_static": ("freiburg3_walking_static", "fr3"),
+        "walking_halfsphere": ("freiburg3_walking_halfsphere", "fr3"), "walking_rpy": ("freiburg3_walking_rpy", "fr3"),
+        "sitting_xyz": ("freiburg3_sitting_xyz", "fr3"), "desk_person": ("freiburg2_desk_with_person", "fr2"),
+        "long_office": ("freiburg3_long_office_household", "fr3"),
+    }  # fmt: skip
+    for name, (folder, cam) in expect.items():
+        c = load_slam_config(root / f"{name}.yaml")
+        assert c.data.dataset == "tum" and c.data.sequence == f"tum/rgbd_dataset_{folder}"
+        assert c.data.camera == cam == camera_from_name(c.data.sequence)
