@@ -270,20 +270,25 @@ def depth_warp_mask_reference(
 
     For tests on small images only.
     """
+    import math
+
+    import numpy as np
+
     H, W = depth_i.shape
-    Di = depth_i.double().cpu()
+    Di = depth_i.double().cpu().numpy()
+    Djs = [d.double().cpu().numpy() for d in depths_j]
     out = torch.zeros((H, W), dtype=torch.bool)
-    Tji = [torch.linalg.inv(pj.double().cpu()) @ pose_i.double().cpu() for pj in poses_j]
+    Tji = [np.linalg.inv(pj.double().cpu().numpy()) @ pose_i.double().cpu().numpy() for pj in poses_j]
 
     def read(Dj, uf, vf):
         if sampling == "nearest":
-            ui, vi = int(torch.round(torch.tensor(uf))), int(torch.round(torch.tensor(vf)))
+            ui, vi = round(uf), round(vf)  # half to even, as torch.round
             if 0 <= ui < W and 0 <= vi < H and Dj[vi, ui] > 0:
                 return float(Dj[vi, ui])
             return None
         if not (0 <= uf <= W - 1 and 0 <= vf <= H - 1):
             return None
-        u0, v0 = int(torch.floor(torch.tensor(uf))), int(torch.floor(torch.tensor(vf)))
+        u0, v0 = math.floor(uf), math.floor(vf)
         acc = ws = 0.0
         for uu in (u0, u0 + 1):
             for vv in (v0, v0 + 1):
@@ -298,9 +303,9 @@ def depth_warp_mask_reference(
             d = float(Di[y, x])
             if d <= 0:
                 continue
-            p = torch.tensor([(x - intr.cx) / intr.fx * d, (y - intr.cy) / intr.fy * d, d, 1.0], dtype=torch.float64)
+            p = np.array([(x - intr.cx) / intr.fx * d, (y - intr.cy) / intr.fy * d, d, 1.0])
             n_votes = n_dyn = 0
-            for T, Dj in zip(Tji, depths_j):
+            for T, Dj in zip(Tji, Djs):
                 q = T @ p
                 z = float(q[2])
                 if z <= 1e-6:
@@ -316,7 +321,7 @@ def depth_warp_mask_reference(
                 best = None
                 for du in range(-search_radius, search_radius + 1):
                     for dv in range(-search_radius, search_radius + 1):
-                        dj = read(Dj.double().cpu(), uf + du, vf + dv)
+                        dj = read(Dj, uf + du, vf + dv)
                         if dj is None:
                             continue
                         r = dj - z
