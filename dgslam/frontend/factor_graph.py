@@ -40,12 +40,15 @@ def mask_to_cells(static: Tensor, min_static: float, erode_cells: int) -> Tensor
     return frac[0, 0]
 
 
-def depth_to_cell_disparity(depth: Tensor, min_valid_frac: float, max_spread: float, min_depth: float) -> Tensor:
-    """Sensor depth ``[H, W]`` (metres, 0 invalid) -> inverse depth ``[H/8, W/8]`` (1/m, 0 = no prior).
+def depth_to_cell_disparity(
+    depth: Tensor, min_valid_frac: float, max_spread: float, min_depth: float
+) -> tuple[Tensor, Tensor]:
+    """Sensor depth ``[H, W]`` (metres, 0 invalid) -> (prior, init) inverse depths ``[H/8, W/8]`` (1/m, 0 = none).
 
-    A cell gets the mean inverse depth of its valid pixels when at least ``min_valid_frac`` of
-    them are valid and their inverse depths spread (max - min) by at most ``max_spread`` times the
-    mean (cells across a depth edge get no prior).
+    ``init``: the mean inverse depth of a cell's valid pixels when at least ``min_valid_frac`` of
+    them are valid (the BA's starting value). ``prior``: the same, only where the pixels' inverse
+    depths also spread (max - min) by at most ``max_spread`` times the mean (cells across a depth
+    edge or on a steep surface get no prior).
     """
     valid = (depth > min_depth).to(torch.float32)
     inv = torch.where(depth > min_depth, 1.0 / depth.clamp_min(min_depth), torch.zeros_like(depth)).to(torch.float32)
@@ -54,8 +57,10 @@ def depth_to_cell_disparity(depth: Tensor, min_valid_frac: float, max_spread: fl
     mean = s / cnt.clamp_min(1e-6)
     hi = F.max_pool2d(inv[None, None], 8)[0, 0]
     lo = -F.max_pool2d(torch.where(valid > 0, -inv, torch.full_like(inv, -1e6))[None, None], 8)[0, 0]
-    ok = (cnt >= min_valid_frac) & ((hi - lo) <= max_spread * mean)
-    return torch.where(ok, mean, torch.zeros_like(mean))
+    has = cnt >= min_valid_frac
+    ok = has & ((hi - lo) <= max_spread * mean)
+    zero = torch.zeros_like(mean)
+    return torch.where(ok, mean, zero), torch.where(has, mean, zero)
 
 
 def sample_cells(grid_values: Tensor, coords: Tensor) -> Tensor:

@@ -1,0 +1,440 @@
+"""The DROID-style coarse tracker (paper 3.3): motion filter -> keyframe window -> masked dense BA.
+
+Per frame (:meth:`Frontend.track`):
+
+1. The frame is registered with the flow update operator; the motion filter measures its mean
+   flow to the last keyframe.
+2. Too little motion: the frame is placed by a pose-only BA against the last keyframe
+   (``filler_rounds`` update rounds) and anchored to it (:mod:`dgslam.frontend.trajectory_filler`).
+3. Enough motion: it becomes a keyframe (initial pose by ``motion_model``, inverse depth from the
+   sensor where valid), gets neighbour and proximity edges (:mod:`dgslam.frontend.factor_graph`),
+   and ``iters1`` rounds of (update operator -> dense BA over the window) run. After the first
+   round, ``mask_callback`` may give its motion mask. If the second-newest keyframe is then
+   redundant (flow distance to the one before below ``keyframe_thresh``) it is removed and
+   anchored; otherwise ``iters2`` more rounds run.
+
+Poses: camera-to-world outside (:mod:`dgslam.geometry.se3`), world-to-camera inside the BA. The
+first frame's pose is the identity. All BA state is float64. Deterministic for a given input on
+the CPU (no randomness; ties broken by stable sorts).
+"""
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+import numpy as np
+import torch
+
+from dgslam.data.frame import Frame
+from dgslam.frontend.ba import BAParams, dense_ba
+from dgslam.frontend.config import FrontendConfig
+from dgslam.frontend.factor_graph import (
+    EdgeData,
+    FactorGraph,
+    depth_to_cell_disparity,
+    mask_to_cells,
+    masked_weight,
+    select_proximity_edges,
+)
+from dgslam.frontend.motion_filter import MotionFilter
+from dgslam.frontend.trajectory_filler import Anchor, anchor_of, resolve_pose
+from dgslam.frontend.update import FlowRevision, UpdateOperator, make_update_operator
+from dgslam.geometry import se3
+from dgslam.geometry.camera import Intrinsics
+from dgslam.geometry.projective import frame_distance, reproject
+
+Tensor = torch.Tensor
+F64 = torch.float64
+
+
+@dataclass
+class TrackResult:
+    """What :meth:`Frontend.track` says about one frame."""
+
+    frame_index: int  # the frame's index
+    is_keyframe: bool  # it entered the keyframe window
+    keyframe_id: int  # frame index of its keyframe (itself, or the keyframe it is anchored to)
+    pose_c2w: Tensor  # [4, 4] float64 camera-to-world pose now
+    num_edges: int  # active edges in the factor graph after this frame
+    mean_flow: float  # working-res pixels, motion-filter flow to the last keyframe (0 for the first frame)
+
+
+@dataclass
+class _Keyframe:
+    pose_cw: Tensor  # [4, 4] float64 world-to-camera
+    disp: Tensor  # [h, w] float64 inverse depth (1/m)
+    disp_sens: Tensor  # [h, w] float64 sensor inverse depth (0 = none)
+    mask: Tensor  # [h, w] float64 static cell weights (1 static)
+    eta: Optional[Tensor] = None  # [h, w] DROID damping from the last update
+
+
+class Frontend:
+    """Coarse tracker; see the module docstring. ``intrinsics`` are those of the frames passed to
+    :meth:`track` (after the loader's resize); frames whose sides are not multiples of 8 are
+    cropped at the right/bottom."""
+
+    def __init__(
+        self,
+        cfg: FrontendConfig,
+        intrinsics: Intrinsics,
+        device: torch.device,
+        update_op: Optional[UpdateOperator] = None,
+    ):
+        self.cfg = cfg
+        self.device = torch.device(device)
+        self.H, self.W = intrinsics.height // 8 * 8, intrinsics.width // 8 * 8
+        if self.H == 0 or self.W == 0:
+            raise ValueError(f"frontend: frames of {intrinsics.width}x{intrinsics.height} are smaller than 8 pixels")
+        self.intr = Intrinsics(intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy, self.W, self.H)
+        self.h, self.w = self.H // 8, self.W // 8
+        # the grid's intrinsics: the working frame scaled by 1/8 (pixel-centre convention)
+        self.gintr = self.intr.scaled(self.w, self.h)
+        self.op = update_op if update_op is not None else make_update_operator(cfg, self.device)
+        self.params = BAParams(
+            lm=cfg.ba_lm,
+            ep=cfg.ba_ep,
+            disp_damping=cfg.ba_disp_damping,
+            prior_weight=cfg.depth_prior_weight,
+            min_depth=cfg.min_depth,
+            min_disp=cfg.min_disp,
+        )
+        self.filter = MotionFilter(cfg.filter_thresh)
+        self.graph = FactorGraph(cfg.max_factors, cfg.max_age, self.device)
+        self.kf: dict[int, _Keyframe] = {}
+        self.kf_order: list[int] = []  # keyframes in the store, oldest first
+        self.kf_in_op: set[int] = set()
+        self.anchors: dict[int, Anchor] = {}
+        self.frames: list[int] = []  # every tracked frame index, in order
+        self.pose_now: dict[int, Tensor] = {}  # pose_cw of each frame when tracked
+        self._prev_cw: list[Tensor] = []  # the last two tracked poses (motion model)
+        self.timings: dict[str, float] = defaultdict(float)  # seconds: flow, ba, other
+
+    # ------------------------------------------------------------------ public API
+    def track(
+        self,
+        frame: Frame,
+        static_mask: Optional[Tensor] = None,
+        mask_callback: Optional[Callable[["Frontend", int], Optional[Tensor]]] = None,
+    ) -> TrackResult:
+        """Track one frame.
+
+        Args:
+            frame: the RGB-D frame (``rgb [H, W, 3]`` in [0, 1], ``depth [H, W]`` metres).
+            static_mask: [H, W] float/bool, 1 = static (e.g. ground-truth masks); None = all static.
+            mask_callback: ``cb(frontend, frame_index)``, called for a new keyframe after its first
+                BA round; may return its [H, W] static mask, used by the remaining rounds.
+        """
+        t_start = time.perf_counter()
+        flow0, ba0 = self.timings["flow"], self.timings["ba"]
+        idx = int(frame.index)
+        if self.frames and idx <= self.frames[-1]:
+            raise ValueError(f"frontend: frame index {idx} after {self.frames[-1]}; indices must increase")
+        image, depth = self._prepare(frame)
+        mask_cells = self._mask_cells(static_mask, idx)
+        disp_sens, disp_init = depth_to_cell_disparity(
+            depth, self.cfg.depth_cell_min_valid, self.cfg.depth_cell_max_spread, self.cfg.min_depth
+        )
+        disp_sens, disp_init = disp_sens.to(F64), disp_init.to(F64)
+        tf = time.perf_counter()
+        self.op.add_frame(idx, image, depth)
+        self.timings["flow"] += time.perf_counter() - tf
+
+        if not self.kf_order:
+            pose = torch.eye(4, dtype=F64, device=self.device)
+            self._add_keyframe(idx, pose, disp_sens, disp_init, mask_cells, init_disp=None)
+            result = self._finish(idx, pose, True, idx, 0.0)
+        else:
+            last = self.kf_order[-1]
+            tf = time.perf_counter()
+            admit = self.filter.admit(self.op, last, idx)
+            self.timings["flow"] += time.perf_counter() - tf
+            init = self._predict_pose()
+            if admit:
+                result = self._track_keyframe(idx, init, disp_sens, disp_init, mask_cells, mask_callback)
+            else:
+                result = self._track_non_keyframe(idx, last, init, mask_cells)
+        spent = time.perf_counter() - t_start
+        self.timings["other"] += spent - (self.timings["flow"] - flow0) - (self.timings["ba"] - ba0)
+        self.timings["frames"] += 1
+        return result
+
+    def keyframe_ids(self) -> list[int]:
+        """Frame indices of the keyframes of the current window (oldest first)."""
+        return list(self.kf_order[-self.cfg.frontend_window :])
+
+    def all_keyframe_ids(self) -> list[int]:
+        """Frame indices of every keyframe kept so far (oldest first)."""
+        return list(self.kf_order)
+
+    def keyframe_pose(self, frame_idx: int) -> Tensor:
+        """[4, 4] float64 camera-to-world pose of keyframe ``frame_idx``."""
+        return se3.inverse(self._kf(frame_idx).pose_cw)
+
+    def set_keyframe_pose(self, frame_idx: int, pose_c2w: Tensor) -> None:
+        """Overwrite a keyframe's pose (hybrid tracking writes its refined pose back)."""
+        self._kf(frame_idx).pose_cw = se3.inverse(pose_c2w.to(F64).to(self.device))
+
+    def set_static_mask(self, frame_idx: int, mask: Tensor) -> None:
+        """Set keyframe ``frame_idx``'s [H, W] static mask (1 static); later BAs use it."""
+        self._kf(frame_idx).mask = self._mask_cells(mask, frame_idx)
+
+    def keyframe_depth(self, frame_idx: int) -> Tensor:
+        """[h, w] float64 DEPTH in metres (1 / the BA's inverse depth) of keyframe ``frame_idx`` on the 1/8 grid."""
+        return 1.0 / self._kf(frame_idx).disp
+
+    def keyframe_inverse_depth(self, frame_idx: int) -> Tensor:
+        """[h, w] float64 inverse depth (1/m) of keyframe ``frame_idx`` on the 1/8 grid."""
+        return self._kf(frame_idx).disp.clone()
+
+    def edges(self) -> EdgeData:
+        """Edges of the last update round (frame indices, targets, weights, induced coords)."""
+        if self.graph.last is None:
+            z = torch.zeros(0, dtype=torch.long, device=self.device)
+            e = torch.zeros(0, self.h, self.w, 2, device=self.device)
+            return EdgeData(z, z, e, e, e)
+        return self.graph.last
+
+    def finalize(self) -> Tensor:
+        """[num_frames, 4, 4] float64 camera-to-world poses of every tracked frame, in tracking order
+        (optional global BA over all keyframes first, then the anchored frames follow their keyframes)."""
+        if self.cfg.global_ba and len(self.kf_order) > 2:
+            self._global_ba()
+        kposes = {k: v.pose_cw for k, v in self.kf.items()}
+        out = [se3.inverse(resolve_pose(f, kposes, self.anchors)) for f in self.frames]
+        if not out:
+            return torch.zeros(0, 4, 4, dtype=F64)
+        return torch.stack(out)
+
+    def frame_indices(self) -> list[int]:
+        """Frame indices of every tracked frame, in the order of :meth:`finalize`'s rows."""
+        return list(self.frames)
+
+    # ------------------------------------------------------------------ per-frame work
+    def _prepare(self, frame: Frame) -> tuple[Tensor, Tensor]:
+        rgb, depth = np.asarray(frame.rgb), np.asarray(frame.depth)
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or depth.shape != rgb.shape[:2]:
+            raise ValueError(f"frontend: frame {frame.index}: rgb {rgb.shape} / depth {depth.shape} not [H, W, 3] / [H, W]")
+        if rgb.shape[0] < self.H or rgb.shape[1] < self.W:
+            raise ValueError(f"frontend: frame {frame.index} is {rgb.shape[1]}x{rgb.shape[0]}, expected {self.W}x{self.H}")
+        image = torch.from_numpy(np.ascontiguousarray(rgb[: self.H, : self.W])).to(self.device, torch.float32)
+        image = image.permute(2, 0, 1).contiguous()
+        d = torch.from_numpy(np.ascontiguousarray(depth[: self.H, : self.W])).to(self.device, torch.float32)
+        return image, d
+
+    def _mask_cells(self, mask: Optional[Tensor], idx: int) -> Tensor:
+        if mask is None:
+            return torch.ones(self.h, self.w, dtype=F64, device=self.device)
+        m = torch.as_tensor(mask, device=self.device)
+        if m.shape[0] < self.H or m.shape[1] < self.W or m.ndim != 2:
+            raise ValueError(f"frontend: static mask of frame {idx} has shape {tuple(m.shape)}, expected [{self.H}, {self.W}]")
+        return mask_to_cells(m[: self.H, : self.W], self.cfg.mask_min_static, self.cfg.mask_erode_cells).to(F64)
+
+    def _predict_pose(self) -> Tensor:
+        last = self._prev_cw[-1]
+        if self.cfg.motion_model == "constant_velocity" and len(self._prev_cw) >= 2:
+            return (last @ se3.inverse(self._prev_cw[-2])) @ last
+        return last.clone()
+
+    def _finish(self, idx: int, pose_cw: Tensor, is_kf: bool, kf_id: int, flow: float) -> TrackResult:
+        self.frames.append(idx)
+        self.pose_now[idx] = pose_cw
+        self._prev_cw = (self._prev_cw + [pose_cw])[-2:]
+        return TrackResult(idx, is_kf, kf_id, se3.inverse(pose_cw), len(self.graph), flow)
+
+    def _add_keyframe(
+        self, idx: int, pose_cw: Tensor, disp_sens: Tensor, disp_init: Tensor, mask: Tensor, init_disp: Optional[float]
+    ) -> None:
+        """Store a keyframe; cells without sensor depth start at ``init_disp`` (default: the frame's mean)."""
+        if init_disp is None:
+            valid = disp_init > 0
+            init_disp = float(disp_init[valid].mean()) if bool(valid.any()) else 1.0
+        disp = torch.where(disp_init > 0, disp_init, torch.full_like(disp_init, init_disp))
+        self.kf[idx] = _Keyframe(pose_cw=pose_cw, disp=disp, disp_sens=disp_sens, mask=mask)
+        self.kf_order.append(idx)
+        self.kf_in_op.add(idx)
+
+    def _track_non_keyframe(self, idx: int, last: int, init_cw: Tensor, mask: Tensor) -> TrackResult:
+        """Pose-only BA of the frame against the last keyframe's cells, then anchor it there."""
+        kf = self.kf[last]
+        poses = torch.stack([kf.pose_cw, init_cw])
+        disps = torch.stack([kf.disp, kf.disp])  # the frame's disp is unused (it is no source)
+        masks = torch.stack([kf.mask, mask])
+        li, lj = torch.tensor([0], device=self.device), torch.tensor([1], device=self.device)
+        fi, fj = torch.tensor([last], device=self.device), torch.tensor([idx], device=self.device)
+        fixed = torch.tensor([True, False], device=self.device)
+        for _ in range(self.cfg.filler_rounds):
+            rep = reproject(poses, disps, self.gintr, li, lj, min_depth=self.cfg.min_depth)
+            rev = self._update(fi, fj, rep.coords, rep.valid)
+            wgt = self._weight(rev.weight, masks, li, lj, rep.coords)
+            tb = time.perf_counter()
+            poses, _ = dense_ba(poses, disps, self.gintr, li, lj, rev.target.to(F64), wgt, fixed, self.params,
+                                iters=self.cfg.filler_ba_iters, motion_only=True)
+            self.timings["ba"] += time.perf_counter() - tb
+        self.op.drop_edges(fi, fj)
+        self.op.remove_frame(idx)
+        self.anchors[idx] = anchor_of(poses[1], kf.pose_cw, last)
+        return self._finish(idx, poses[1], False, last, self.filter.last_flow)
+
+    def _track_keyframe(self, idx, init_cw, disp_sens, disp_init, mask, mask_callback) -> TrackResult:
+        prev = self.kf[self.kf_order[-1]]
+        self._add_keyframe(idx, init_cw, disp_sens, disp_init, mask, init_disp=float(prev.disp.mean()))
+        self._propose_edges()
+        kf_id = idx
+        for r in range(self.cfg.iters1):
+            self._window_round()
+            if r == 0 and mask_callback is not None:
+                m = mask_callback(self, idx)
+                if m is not None:
+                    self.set_static_mask(idx, m)
+        removed = False
+        if len(self.kf_order) >= 3:
+            a, b = self.kf_order[-3], self.kf_order[-2]
+            if self._distance([a, b], [b, a]).mean() < self.cfg.keyframe_thresh:
+                self._remove_keyframe(b, a)
+                removed = True
+        if not removed:
+            for _ in range(self.cfg.iters2):
+                self._window_round()
+        self._release_old_frames()
+        return self._finish(idx, self.kf[idx].pose_cw, True, kf_id, self.filter.last_flow)
+
+    # ------------------------------------------------------------------ graph and BA
+    def _stack(self, frames: list[int]) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[int, int]]:
+        pos = {f: k for k, f in enumerate(frames)}
+        ks = [self.kf[f] for f in frames]
+        return (
+            torch.stack([k.pose_cw for k in ks]),
+            torch.stack([k.disp for k in ks]),
+            torch.stack([k.disp_sens for k in ks]),
+            torch.stack([k.mask for k in ks]),
+            pos,
+        )
+
+    def _distance(self, src: list[int], dst: list[int]) -> Tensor:
+        frames = sorted(set(src) | set(dst), key=self.kf_order.index)
+        poses, disps, _, _, pos = self._stack(frames)
+        ii = torch.tensor([pos[f] for f in src], device=self.device)
+        jj = torch.tensor([pos[f] for f in dst], device=self.device)
+        return frame_distance(poses, disps, self.gintr, ii, jj, self.cfg.beta, self.cfg.min_depth)
+
+    def _propose_edges(self) -> None:
+        cfg = self.cfg
+        t = len(self.kf_order)
+        t0 = max(t - cfg.proximity_sources, 0)
+        t1 = max(t - cfg.frontend_window, 0)
+        src = self.kf_order[t0:]
+        dst = self.kf_order[t1:]
+        si = [f for f in src for _ in dst]
+        dj = [g for _ in src for g in dst]
+        dist = self._distance(si, dj).reshape(len(src), len(dst))
+        posmap = {f: k for k, f in enumerate(self.kf_order)}
+        existing = [(posmap[i], posmap[j]) for i, j in zip(self.graph.ii.tolist(), self.graph.jj.tolist())]
+        es = select_proximity_edges(t, t0, t1, dist, existing, cfg.frontend_radius, cfg.frontend_nms,
+                                    cfg.frontend_thresh, cfg.max_factors)
+        self.graph.retire_old(self.op.drop_edges)
+        self.graph.add([(self.kf_order[i], self.kf_order[j]) for i, j in es], self.op.drop_edges, remove_old=True)
+
+    def _update(self, ii: Tensor, jj: Tensor, coords: Tensor, valid: Tensor) -> FlowRevision:
+        tf = time.perf_counter()
+        rev = self.op.update(ii, jj, coords.float(), valid)
+        self.timings["flow"] += time.perf_counter() - tf
+        return rev
+
+    def _weight(self, weight: Tensor, masks: Tensor, li: Tensor, lj: Tensor, coords: Tensor) -> Tensor:
+        if self.cfg.mask_target_frame:
+            return masked_weight(weight.to(F64), masks, li, lj, coords)
+        return masked_weight(weight.to(F64), masks, li)
+
+    def _window_round(self, edges: Optional[tuple[Tensor, Tensor]] = None, window: Optional[list[int]] = None,
+                      fixed_first: Optional[int] = None) -> None:
+        """One round: induced coords -> update operator -> dense BA over the frames of the edges."""
+        cfg = self.cfg
+        g = self.graph
+        ii, jj = edges if edges is not None else (g.ii, g.jj)
+        if ii.numel() == 0:
+            return
+        win = set(window if window is not None else self.kf_order[-cfg.frontend_window :])
+        frames = set(ii.tolist()) | set(jj.tolist())
+        inac = g.inactive_within(frames | win) if (cfg.use_inactive and edges is None) else None
+        if inac is not None and inac.numel():
+            frames |= set(g.ii_inac[inac].tolist()) | set(g.jj_inac[inac].tolist())
+        frames = sorted(frames, key=self.kf_order.index)
+        poses, disps, prior, masks, pos = self._stack(frames)
+        li = torch.tensor([pos[f] for f in ii.tolist()], device=self.device)
+        lj = torch.tensor([pos[f] for f in jj.tolist()], device=self.device)
+        rep = reproject(poses, disps, self.gintr, li, lj, min_depth=cfg.min_depth)
+        rev = self._update(ii, jj, rep.coords, rep.valid)
+        if edges is None:
+            g.last = EdgeData(ii.clone(), jj.clone(), rev.target, rev.weight, rep.coords.float())
+            g.age = g.age + 1
+        target = rev.target.to(F64)
+        weight = self._weight(rev.weight, masks, li, lj, rep.coords)
+        bi, bj = li, lj
+        if inac is not None and inac.numel():
+            ia = torch.tensor([pos[f] for f in g.ii_inac[inac].tolist()], device=self.device)
+            ja = torch.tensor([pos[f] for f in g.jj_inac[inac].tolist()], device=self.device)
+            rep_a = reproject(poses, disps, self.gintr, ia, ja, min_depth=cfg.min_depth)
+            wa = self._weight(g.weight_inac[inac], masks, ia, ja, rep_a.coords)
+            bi, bj = torch.cat([li, ia]), torch.cat([lj, ja])
+            target = torch.cat([target, g.target_inac[inac].to(F64)])
+            weight = torch.cat([weight, wa])
+        eta = None
+        if rev.damping is not None and rev.damping_frames is not None:
+            eta = torch.zeros_like(disps)
+            for row, f in enumerate(rev.damping_frames.tolist()):
+                if f in pos:
+                    eta[pos[f]] = rev.damping[row].to(F64)
+                    self.kf[f].eta = rev.damping[row].to(F64)
+        nfix = cfg.ba_fixed_poses if fixed_first is None else fixed_first
+        fixed = torch.zeros(len(frames), dtype=torch.bool, device=self.device)
+        fixed[: max(nfix, 0)] = True
+        if len(frames) <= nfix:
+            return
+        tb = time.perf_counter()
+        poses, disps = dense_ba(poses, disps, self.gintr, bi, bj, target, weight, fixed, self.params,
+                                iters=cfg.ba_iters, disp_prior=prior, eta=eta)
+        self.timings["ba"] += time.perf_counter() - tb
+        for f, k in pos.items():
+            self.kf[f].pose_cw = poses[k]
+            self.kf[f].disp = disps[k]
+
+    def _remove_keyframe(self, frame: int, anchor: int) -> None:
+        """Drop redundant keyframe ``frame``; it follows keyframe ``anchor`` from now on."""
+        kf = self.kf.pop(frame)
+        self.kf_order.remove(frame)
+        self.anchors[frame] = anchor_of(kf.pose_cw, self.kf[anchor].pose_cw, anchor)
+        self.graph.remove_frame(frame, self.op.drop_edges)
+        self.op.remove_frame(frame)
+        self.kf_in_op.discard(frame)
+
+    def _release_old_frames(self) -> None:
+        """Free the operator's data of keyframes that can no longer get edges (unless a global BA needs them)."""
+        if self.cfg.global_ba:
+            return
+        keep = set(self.kf_order[-self.cfg.frontend_window :]) | set(self.graph.ii.tolist()) | set(self.graph.jj.tolist())
+        for f in sorted(self.kf_in_op - keep):
+            self.op.remove_frame(f)
+            self.kf_in_op.discard(f)
+
+    def _global_ba(self) -> None:
+        """BA over all keyframes: neighbour + proximity edges (backend settings), first keyframe fixed."""
+        cfg = self.cfg
+        t = len(self.kf_order)
+        src = [f for f in self.kf_order for _ in self.kf_order]
+        dst = [g for _ in self.kf_order for g in self.kf_order]
+        dist = self._distance(src, dst).reshape(t, t)
+        es = select_proximity_edges(t, 0, 0, dist, [], cfg.global_ba_radius, cfg.global_ba_nms, cfg.global_ba_thresh,
+                                    cfg.global_ba_factors_per_keyframe * t)
+        pairs = sorted(set((self.kf_order[i], self.kf_order[j]) for i, j in es if i != j))
+        ii = torch.tensor([p[0] for p in pairs], device=self.device)
+        jj = torch.tensor([p[1] for p in pairs], device=self.device)
+        for _ in range(cfg.global_ba_rounds):
+            self._window_round(edges=(ii, jj), window=self.kf_order, fixed_first=1)
+        self.op.drop_edges(ii, jj)
+
+    def _kf(self, frame_idx: int) -> _Keyframe:
+        if frame_idx not in self.kf:
+            raise KeyError(f"frontend: frame {frame_idx} is not a keyframe (keyframes: {self.kf_order})")
+        return self.kf[frame_idx]

@@ -1,0 +1,167 @@
+"""The coarse-tracking driver with an oracle update operator (ground-truth correspondences)."""
+from typing import Optional
+
+import numpy as np
+import torch
+
+from dgslam.data.frame import Frame
+from dgslam.frontend.config import FrontendConfig
+from dgslam.frontend.frontend import Frontend
+from dgslam.frontend.update import FlowRevision
+from dgslam.geometry import se3
+from dgslam.geometry.camera import Intrinsics
+from dgslam.geometry.projective import cell_grid, reproject
+
+W, H = 96, 64
+INTR = Intrinsics(fx=80.0, fy=80.0, cx=47.5, cy=31.5, width=W, height=H)
+# the scene: three planes n . x = c (world), seen from cameras near the origin looking along +z
+PLANES = [(np.array([0.0, 0.0, 1.0]), 3.0), (np.array([0.0, -1.0, 0.0]), 0.8), (np.array([1.0, 0.0, 0.3]), 1.4)]
+
+
+def _depth(T_wc: np.ndarray, intr: Intrinsics, h: int, w: int) -> np.ndarray:
+    """Ray-cast depth (camera z, metres) of the planes for pixel centres of an h x w image."""
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    rays = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1)  # z = 1
+    R, t = T_wc[:3, :3], T_wc[:3, 3]
+    best = np.full((h, w), np.inf)
+    for n, c in PLANES:
+        nr = rays @ (R.T @ n)
+        s = (c - n @ t) / np.where(np.abs(nr) < 1e-9, 1e-9, nr)
+        best = np.where((s > 0.05) & (s < best), s, best)
+    return np.where(np.isfinite(best), best, 0.0)
+
+
+def _trajectory(n: int) -> list[np.ndarray]:
+    out = []
+    for k in range(n):
+        xi = torch.tensor([0.012 * k, 0.004 * np.sin(k), 0.006 * k, 0.01 * np.sin(0.5 * k), 0.004 * k, 0.0], dtype=torch.float64)
+        out.append(se3.se3_exp(xi).numpy())
+    return out
+
+
+def _frames(poses):
+    frames = []
+    for k, T in enumerate(poses):
+        d = _depth(T, INTR, H, W).astype(np.float32)
+        rgb = np.zeros((H, W, 3), np.float32)
+        frames.append(Frame(index=k, timestamp=float(k), rgb=rgb, depth=d, intrinsics=INTR))
+    return frames
+
+
+class OracleUpdate:
+    """Targets = correspondences induced by the TRUE poses and depths; optional garbage in a box."""
+
+    def __init__(self, poses_wc, corrupt_box: Optional[tuple] = None):
+        self.poses_wc = {k: torch.as_tensor(T) for k, T in enumerate(poses_wc)}
+        self.gintr = INTR.scaled(W // 8, H // 8)
+        self.frames: set[int] = set()
+        self.corrupt_box = corrupt_box
+        self.calls = 0
+
+    def add_frame(self, idx, image, depth):
+        self.frames.add(idx)
+
+    def remove_frame(self, idx):
+        self.frames.discard(idx)
+
+    def drop_edges(self, ii, jj):
+        pass
+
+    def _true(self, ii, jj):
+        fr = sorted(set(ii.tolist()) | set(jj.tolist()))
+        pos = {f: k for k, f in enumerate(fr)}
+        G = torch.stack([se3.inverse(self.poses_wc[f]) for f in fr])
+        disp = torch.stack([torch.as_tensor(1 / _depth(self.poses_wc[f].numpy(), self.gintr, H // 8, W // 8)) for f in fr])
+        li = torch.tensor([pos[f] for f in ii.tolist()])
+        lj = torch.tensor([pos[f] for f in jj.tolist()])
+        return reproject(G, disp, self.gintr, li, lj)
+
+    def update(self, ii, jj, coords, valid):
+        assert all(int(f) in self.frames for f in torch.cat([ii, jj]))
+        self.calls += 1
+        rep = self._true(ii, jj)
+        target = rep.coords.float()
+        weight = rep.valid[..., None].float().expand(*rep.valid.shape, 2).clone()
+        if self.corrupt_box is not None:
+            y0, y1, x0, x1 = self.corrupt_box
+            target[:, y0:y1, x0:x1] += 7.0
+        return FlowRevision(target=target, weight=weight)
+
+    def mean_flow(self, a, b):
+        rep = self._true(torch.tensor([a]), torch.tensor([b]))
+        g = cell_grid(H // 8, W // 8, torch.float64)
+        return float((rep.coords[0] - g).norm(dim=-1).mean() * 8)
+
+
+def _cfg(**kw):
+    cfg = FrontendConfig(filter_thresh=3.0, keyframe_thresh=0.3, frontend_window=6, max_factors=20, iters1=3, iters2=1)
+    for k, v in kw.items():
+        setattr(cfg, k, v)
+    return cfg
+
+
+def _run(cfg, op, frames, masks=None):
+    fe = Frontend(cfg, INTR, torch.device("cpu"), update_op=op)
+    results = [fe.track(f, None if masks is None else masks[k]) for k, f in enumerate(frames)]
+    return fe, results, fe.finalize()
+
+
+def _max_err(est, poses):
+    gt = torch.as_tensor(np.stack(poses))
+    return float((est[:, :3, 3] - gt[:, :3, 3]).norm(dim=-1).max())
+
+
+def test_frontend_recovers_trajectory_with_oracle_flow():
+    poses = _trajectory(14)
+    frames = _frames(poses)
+    fe, results, est = _run(_cfg(), OracleUpdate(poses), frames)
+    assert est.shape == (14, 4, 4)
+    assert torch.equal(est[0], torch.eye(4, dtype=torch.float64))
+    kfs = [r.frame_index for r in results if r.is_keyframe]
+    assert 3 <= len(fe.all_keyframe_ids()) <= len(kfs) < 14  # the motion filter skipped some frames
+    assert _max_err(est, poses) < 2e-3
+    # the online pose of a keyframe equals its keyframe pose; depth of a keyframe is metric
+    k = fe.keyframe_ids()[-1]
+    torch.testing.assert_close(fe.keyframe_pose(k), est[fe.frame_indices().index(k)])
+    true_depth = torch.as_tensor(_depth(poses[k], INTR.scaled(W // 8, H // 8), H // 8, W // 8))
+    torch.testing.assert_close(fe.keyframe_depth(k), true_depth, rtol=0.05, atol=0.0)
+    e = fe.edges()
+    assert e.target.shape == (e.ii.numel(), H // 8, W // 8, 2) and e.weight.shape == e.target.shape
+
+
+def test_frontend_is_deterministic():
+    poses = _trajectory(10)
+    frames = _frames(poses)
+    a = _run(_cfg(), OracleUpdate(poses), frames)[2]
+    b = _run(_cfg(), OracleUpdate(poses), frames)[2]
+    assert torch.equal(a, b)
+
+
+def test_static_mask_removes_corrupted_region():
+    poses = _trajectory(10)
+    frames = _frames(poses)
+    box = (1, 5, 2, 7)  # grid cells of a "moving object" whose flow is garbage
+    masks = []
+    for _ in frames:
+        m = torch.ones(H, W)
+        m[box[0] * 8 : box[1] * 8, box[2] * 8 : box[3] * 8] = 0
+        masks.append(m)
+    cfg = _cfg(mask_target_frame=False)
+    clean = _run(cfg, OracleUpdate(poses), frames, masks)[2]
+    masked = _run(cfg, OracleUpdate(poses, corrupt_box=box), frames, masks)[2]
+    unmasked = _run(cfg, OracleUpdate(poses, corrupt_box=box), frames)[2]
+    torch.testing.assert_close(masked, clean, rtol=0, atol=1e-9)
+    assert _max_err(masked, poses) < 3e-3
+    assert _max_err(unmasked, poses) > 5 * _max_err(masked, poses)
+
+
+def test_set_keyframe_pose_and_global_ba():
+    poses = _trajectory(12)
+    frames = _frames(poses)
+    fe, _, est = _run(_cfg(global_ba=True, global_ba_rounds=2), OracleUpdate(poses), frames)
+    assert _max_err(est, poses) < 2e-3
+    k = fe.keyframe_ids()[-1]
+    T = fe.keyframe_pose(k).clone()
+    T[0, 3] += 0.5
+    fe.set_keyframe_pose(k, T)
+    torch.testing.assert_close(fe.keyframe_pose(k), T)
