@@ -7,7 +7,7 @@ data:  # dataset loading (dgslam.data)
   dataset: synthetic  # loader: tum|bonn|scannet layouts, or synthetic (generated into cache_dir)
   root: data  # folder all dataset paths are relative to
   sequence: ''  # sequence folder, relative to root (absolute paths are kept)
-  camera: ''  # tum only: fr1|fr2|fr3, or "" to take it from manifest.json or the sequence name
+  camera: ''  # tum/synthetic: fr1|fr2|fr3 or "FX,FY,CX,CY[,W,H]" (pixels); "" = from manifest.json or the sequence name
   undistort: false  # tum fr1/fr2: undistort colour (bilinear) and depth (nearest) with the camera's k1, k2, p1, p2, k3
   start: 0  # first frame index (after association)
   end: -1  # one past the last frame index; -1 = to the end
@@ -55,7 +55,8 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
     preset: medium  # OpenCV DIS preset: ultrafast|fast|medium
     flow_scale: 1.0  # flow resolution relative to the working frame (8 * flow_scale must be an integer)
     motion_filter_scale: 0.5  # resolution of the motion-filter flow (mean_flow), relative to the working frame
-    init_from_poses: true  # start DIS from the flow the current poses/depths induce (false = zero flow)
+    init_from_poses: true  # start DIS from the flow the current poses/depths induce (pre-warp; false = from zero)
+    init_smooth_cells: 1.0  # 1/8-grid cells; sigma of the Gaussian smoothing of the induced flow before the pre-warp; 0 = none
     fb_sigma: 1.0  # working-res pixels; forward-backward error at which a pixel's weight falls to exp(-1)
     photo_sigma: 0.08  # intensity in [0, 1]; mean abs zero-mean block residual at which a cell's weight falls to exp(-1)
     depth_sigma: 0.05  # relative depth error vs the per-edge rigid depth fit at which weight falls to exp(-1); 0 = off

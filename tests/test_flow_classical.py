@@ -119,13 +119,22 @@ def test_large_motion_needs_the_induced_initialisation():
     scene = plane_scene(R, t, seed=3)
     truth = true_cells(scene[4])
     op = ClassicalUpdate(FrontendConfig(), torch.device("cpu"))
+    # induced coords off by a smooth pose-like error (~1 cell) plus per-cell depth noise (0.3 cell)
     rng = torch.Generator().manual_seed(0)
-    init = truth + 0.6 * torch.randn(truth.shape, generator=rng)  # induced coords within a few pixels
+    ky = torch.arange(truth.shape[0], dtype=torch.float32)[:, None]
+    smooth = torch.stack([0.8 + 0.02 * ky.expand(truth.shape[:2]), -0.5 + 0.0 * ky.expand(truth.shape[:2])], -1)
+    init = truth + smooth + 0.3 * torch.randn(truth.shape, generator=rng)
     rev = run(op, scene, init)
     good = rev.weight[0].min(-1).values > 0.5
     err = (rev.target[0] - truth).norm(dim=-1)
-    assert good.float().mean() > 0.4
-    assert err[good].median() < 0.05
+    assert good.float().mean() > 0.6
+    assert err[good].median() < 0.03
+    # from zero DIS does not find this motion: the cells it gets wrong must not be trusted
+    rev0 = run(ClassicalUpdate(FrontendConfig(), torch.device("cpu")), scene)
+    good0 = rev0.weight[0].min(-1).values > 0.5
+    assert good0.float().mean() < good.float().mean()
+    err0 = (rev0.target[0] - truth).norm(dim=-1)
+    assert int((err0[good0] > 0.5).sum()) <= 0.01 * good0.numel()  # at most a few confident mistakes
 
 
 def test_occluded_cells_get_low_weight():

@@ -79,6 +79,27 @@ def sample(img: Tensor, xy: Tensor, mode: str = "bilinear") -> Tensor:
     return out.reshape(C, *shp)
 
 
+def fill_invalid(field: Tensor, ok: Tensor, max_iters: int = 64) -> Tensor:
+    """Fill the cells of field [h, w, C] where ok [h, w] is False from their valid neighbours.
+
+    Repeated 3 x 3 normalised averaging (each pass grows the filled region by one cell), so a hole
+    takes the smooth continuation of its border instead of a constant; zeros when nothing is valid.
+    """
+    if bool(ok.all()) or not bool(ok.any()):
+        return field if bool(ok.any()) else torch.zeros_like(field)
+    x = (field * ok[..., None]).permute(2, 0, 1)[None]
+    m = ok[None, None].to(field.dtype)
+    for _ in range(max_iters):
+        num = F.avg_pool2d(x, 3, 1, 1, count_include_pad=False)
+        den = F.avg_pool2d(m, 3, 1, 1, count_include_pad=False)
+        grow = (m == 0) & (den > 0)
+        x = torch.where(grow, num / den.clamp_min(1e-12), x)
+        m = torch.where(grow, torch.ones_like(m), m)
+        if bool((m > 0).all()):
+            break
+    return x[0].permute(1, 2, 0)
+
+
 def block_affine_intercept(flow: Tensor, w: Tensor, B: int, ridge: float) -> Tensor:
     """Value at each block centre of a weighted affine fit of a pixel field.
 
@@ -204,9 +225,21 @@ class ClassicalUpdate:
 
     # ------------------------------------------------------------------ flow
     def _flow(self, a: np.ndarray, b: np.ndarray, init: Optional[np.ndarray]) -> np.ndarray:
+        """DIS flow a -> b [Hs, Ws, 2] (flow-res px), starting from ``init`` [Hs, Ws, 2] when given.
+
+        The start is applied by pre-warping: b is resampled along ``init`` (b_w(p) = b(p + init(p))),
+        DIS finds the residual r from a to b_w from scratch (its coarse-to-fine search then only has
+        to cover the error of the induced flow), and the flows compose: F(p) = r(p) + init(p + r(p)).
+        """
         if init is None:
             return self._dis_of.calc(a, b, None)
-        return self._dis_of.calc(a, b, np.ascontiguousarray(init, dtype=np.float32))
+        init = np.ascontiguousarray(init, dtype=np.float32)
+        Hs, Ws = a.shape
+        gx, gy = np.meshgrid(np.arange(Ws, dtype=np.float32), np.arange(Hs, dtype=np.float32))
+        bw = cv2.remap(b, gx + init[..., 0], gy + init[..., 1], cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+        r = self._dis_of.calc(a, bw, None)
+        back = cv2.remap(init, gx + r[..., 0], gy + r[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return r + back
 
     def mean_flow(self, idx_a: int, idx_b: int) -> float:
         """Mean DIS flow magnitude from ``idx_a`` to ``idx_b`` in working-resolution pixels (zero init)."""
@@ -224,10 +257,15 @@ class ClassicalUpdate:
         )
         flow = (coords - torch.stack([xs, ys], -1)) * self.B  # [h, w, 2] flow-res pixels
         ok = valid & torch.isfinite(flow).all(-1)
-        fill = flow[ok].median(0).values if ok.any() else torch.zeros(2, dtype=flow.dtype, device=flow.device)
-        flow = torch.where(ok[..., None], flow, fill)
+        flow = fill_invalid(torch.where(ok[..., None], flow, torch.zeros_like(flow)), ok)
         # a wild induced flow (bad depth) only hurts DIS: clamp to the image size
         flow = flow.clamp(-self.B * max(h, w), self.B * max(h, w))
+        sig = self.cfg.init_smooth_cells
+        if sig > 0:  # a torn pre-warp (per-cell depth noise) would hide the image from DIS
+            k = int(2 * round(2.5 * sig) + 1)
+            flow = torch.from_numpy(
+                cv2.GaussianBlur(flow.float().cpu().numpy(), (k, k), sig, borderType=cv2.BORDER_REPLICATE)
+            ).to(coords.device)
         return upsample_cells(flow.permute(2, 0, 1).float(), self.B).permute(1, 2, 0).cpu().numpy()
 
     def _cells(self, a: int, b: int, f_ab: Tensor, f_ba: Tensor) -> dict:

@@ -10,7 +10,8 @@ class ClassicalFlowConfig:
     preset: Literal["ultrafast", "fast", "medium"] = "medium"  # OpenCV DIS preset: ultrafast|fast|medium
     flow_scale: float = 1.0  # flow resolution relative to the working frame (8 * flow_scale must be an integer)
     motion_filter_scale: float = 0.5  # resolution of the motion-filter flow (mean_flow), relative to the working frame
-    init_from_poses: bool = True  # start DIS from the flow the current poses/depths induce (false = zero flow)
+    init_from_poses: bool = True  # start DIS from the flow the current poses/depths induce (pre-warp; false = from zero)
+    init_smooth_cells: float = 1.0  # 1/8-grid cells; sigma of the Gaussian smoothing of the induced flow before the pre-warp; 0 = none
     fb_sigma: float = 1.0  # working-res pixels; forward-backward error at which a pixel's weight falls to exp(-1)
     photo_sigma: float = 0.08  # intensity in [0, 1]; mean abs zero-mean block residual at which a cell's weight falls to exp(-1)
     depth_sigma: float = 0.05  # relative depth error vs the per-edge rigid depth fit at which weight falls to exp(-1); 0 = off
