@@ -174,6 +174,9 @@ def test_bad_inputs_name_path_and_line(tmp_path):
         TUMSequence(s, stride=0)
     with pytest.raises(DatasetError, match="cannot tell the camera"):
         TUMSequence(write_tum(tmp_path / "e", manifest=False))
+    assert TUMSequence(tmp_path / "e", camera="40,40,15.5,11.5,32,24").intrinsics == SMALL
+    with pytest.raises(DatasetError, match="fr7"):
+        TUMSequence(tmp_path / "e", camera="fr7")
 
 
 def test_missing_and_truncated_images_error_or_skip(tmp_path):

@@ -10,7 +10,7 @@ class DataConfig:
     dataset: Literal["tum", "bonn", "scannet", "synthetic"] = "synthetic"  # loader: tum|bonn|scannet layouts, or synthetic (generated into cache_dir)
     root: str = "data"  # folder all dataset paths are relative to
     sequence: str = ""  # sequence folder, relative to root (absolute paths are kept)
-    camera: str = ""  # tum only: fr1|fr2|fr3, or "" to take it from manifest.json or the sequence name
+    camera: str = ""  # tum/synthetic: fr1|fr2|fr3 or "FX,FY,CX,CY[,W,H]" (pixels); "" = from manifest.json or the sequence name
     undistort: bool = False  # tum fr1/fr2: undistort colour (bilinear) and depth (nearest) with the camera's k1, k2, p1, p2, k3
     start: int = 0  # first frame index (after association)
     end: int = -1  # one past the last frame index; -1 = to the end

@@ -29,7 +29,7 @@ from typing import Literal, Optional, Sequence as Seq, Union
 import numpy as np
 
 from dgslam.data.association import associate, read_list_file
-from dgslam.data.cameras import BONN_CAMERA, TUM_CAMERAS, TUM_DEPTH_SCALE, CameraModel, camera_from_name
+from dgslam.data.cameras import BONN_CAMERA, TUM_CAMERAS, TUM_DEPTH_SCALE, CameraModel, camera_from_name, parse_camera_arg
 from dgslam.data.errors import DatasetError
 from dgslam.data.sequence import (
     DatasetWarning,
@@ -83,10 +83,13 @@ def _resolve_camera(path: Path, intrinsics, camera: Optional[str]) -> CameraMode
     if intrinsics is not None:
         raise DatasetError(f"{path}: intrinsics must be an Intrinsics or CameraModel, got {type(intrinsics).__name__}")
     if camera:
-        key = camera.lower()
-        if key not in TUM_CAMERAS:
-            raise DatasetError(f"{path}: camera {camera!r} is not one of fr1, fr2, fr3")
-        return TUM_CAMERAS[key]
+        key = camera.strip().lower()
+        if key in TUM_CAMERAS:
+            return TUM_CAMERAS[key]
+        try:
+            return CameraModel(parse_camera_arg(camera))
+        except ValueError as e:
+            raise DatasetError(f"{path}: {e}") from None
     m = manifest_intrinsics(path)
     if m is not None:
         return CameraModel(m)
@@ -105,7 +108,8 @@ class TUMSequence(Sequence):
     Args:
         path: the sequence folder (holding rgb.txt, depth.txt, optionally groundtruth.txt).
         intrinsics: Intrinsics or CameraModel; None = from ``camera``, manifest.json, or the folder name.
-        camera: ``"fr1"|"fr2"|"fr3"`` (TUM calibrations, with distortion for fr1/fr2).
+        camera: ``"fr1"|"fr2"|"fr3"`` (TUM calibrations, with distortion for fr1/fr2), or
+            ``"FX,FY,CX,CY[,W,H]"`` (see :func:`~dgslam.data.cameras.parse_camera_arg`).
         start, end, stride: frame selection after association (``end=-1``: to the end).
         resize: ``(width, height)`` pixels, intrinsics scaled. crop_edge: pixels cut per border.
         depth_trunc: metres, 0 = none. max_dt: seconds, colour/depth association tolerance.
