@@ -2,7 +2,7 @@
 # Layout under data.root: bonn/rgbd_bonn_<name>/{rgb.txt, depth.txt, groundtruth.txt, rgb/, depth/} (TUM layout).
 # Intrinsics fx 542.822841, fy 542.576870, cx 315.593520, cy 237.756098; depth PNGs metres x 5000.
 # Ground truth: groundtruth.txt is used as the file gives it (the tracked marker body in the mocap frame).
-# The dataset's evaluation transform is a left (world) transform, which SE(3)/Sim(3)-aligned ATE/RPE
+# The evaluation transform reproduced for BONN acts on the left (world frame), which aligned ATE/RPE
 # ignore; see dgslam/data/tum.py. A marker-to-camera calibration, if you have one, goes in
 # data.gt_transform_right (4x4, camera = marker @ R).
 inherit_from: ../base.yaml

@@ -8,16 +8,17 @@ gets the nearest ground-truth pose within ``gt_max_dt`` (or the slerp of the two
 ``gt_interpolate``).
 
 BONN ground truth. BONN's ``groundtruth.txt`` gives the pose of the tracked marker body in the motion
-capture frame, not of the optical centre. The dataset's evaluation maps an estimate starting at the
-identity into that frame with ``T_ros @ T_0 @ inv(T_ros) @ T_m`` (``T_0`` the first ground-truth pose;
-``BONN_T_ROS`` and ``BONN_T_M`` below, as reproduced by public evaluation scripts for the dataset; we
-could not read the dataset page itself). That map is a transform on the LEFT of the trajectory (and
-``T_m`` carries a scale of about 1.059, so it is a similarity, not a rigid transform): SE(3)/Sim(3)-
-aligned ATE and RPE do not change under it, which is why published dynamic-SLAM tables evaluate
-against ``groundtruth.txt`` as it is with alignment, and why this loader returns the file's poses
-unchanged by default. ``gt_transform_left`` / ``gt_transform_right`` (4 x 4 rigid, config keys
-``data.gt_transform_left`` / ``data.gt_transform_right``) apply ``left @ T @ right`` to every pose for
-a user who has a marker-to-camera calibration (right) or wants another world frame (left).
+capture frame, not of the optical centre. The dataset's evaluation maps an estimate that starts at the
+identity into that frame by ``T_g = T_ros @ T_0 @ inv(T_ros) @ T_m`` (``T_0`` the first ground-truth
+pose; ``BONN_T_ROS``, ``BONN_T_M`` below, as public evaluation scripts for the dataset reproduce them;
+we could not read the dataset page itself, so this is an assumption). ``T_g`` acts on the LEFT of the
+trajectory, and aligned ATE/RPE do not change under a left rigid transform. As published, ``T_m``'s
+3 x 3 block is a rotation times about 1.059 (a similarity, not a rigid transform), which would rescale
+an estimate; we do not apply it. This loader therefore returns the file's poses unchanged by default,
+which gives the numbers of evaluating against ``groundtruth.txt`` with ``evo_ape -a``.
+``gt_transform_left`` / ``gt_transform_right`` (4 x 4 rigid; config keys ``data.gt_transform_left`` /
+``data.gt_transform_right``) apply ``left @ T @ right`` to every pose, for a user with a
+marker-to-camera calibration (right) or another world frame (left).
 """
 from __future__ import annotations
 
