@@ -64,7 +64,7 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
     depth_fit_points: 4096  # about this many pixels (a regular subsample) enter the rigid depth fit
     texture_tau: 0.004  # intensity per pixel; rms gradient along an axis at which that axis' weight halves
     affine_ridge: 0.01  # ridge on the slopes of the per-cell affine flow fit (pixels^-2 per unit weight)
-    reflow_cells: 1.0  # 1/8-grid px; recompute a cached pair when the induced coords' median distance exceeds this
+    reflow_cells: 1.0  # 1/8-grid px; recompute a cached pair when the induced coords moved this far (median) from those its flow started from
     max_reflows: 1  # times a pair's flow may be recomputed from newer induced coords
   filter_thresh: 12.0  # working-res pixels; a frame becomes a keyframe candidate when its mean flow to the last keyframe exceeds this
   keyframe_thresh: 2.0  # 1/8-grid pixels; the second-newest keyframe is removed when its flow distance to the one before is below this

@@ -242,3 +242,22 @@ def test_factory_picks_classical_and_names_missing_weights(tmp_path):
     with pytest.raises(FileNotFoundError, match="frontend.weights") as e:
         make_update_operator(cfg, torch.device("cpu"))
     assert "droid.pth" in str(e.value)
+
+
+def test_stale_pair_is_recomputed_from_better_induced_coords():
+    R, t = rot([0.0, 1.0, 0.0], math.radians(9.0)), np.array([0.05, 0.0, 0.0])
+    scene = plane_scene(R, t, seed=3)
+    truth = true_cells(scene[4])
+    op = ClassicalUpdate(FrontendConfig(), torch.device("cpu"))
+    first = run(op, scene)  # started from zero motion: DIS misses most of this motion
+    entry = op._pairs[(0, 1)]
+    again = run(op, scene)  # same coords: served from the cache
+    assert op._pairs[(0, 1)] is entry and torch.equal(again.target, first.target)
+    better = run(op, scene, truth)  # induced coords moved by ~4 cells: recomputed from them
+    assert op._pairs[(0, 1)] is not entry and op._pairs[(0, 1)]["reflows"] == 1
+    good = better.weight[0].min(-1).values > 0.5
+    assert good.float().mean() > 2 * (first.weight[0].min(-1).values > 0.5).float().mean()
+    assert (better.target[0] - truth).norm(dim=-1)[good].median() < 0.03
+    entry = op._pairs[(0, 1)]
+    run(op, scene)  # max_reflows = 1: no further recomputation
+    assert op._pairs[(0, 1)] is entry

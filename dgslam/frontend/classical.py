@@ -169,7 +169,7 @@ class ClassicalUpdate:
         self.B = int(round(B))
         self._dis_of = cv2.DISOpticalFlow_create(_PRESETS[c.preset])
         self._frames: dict[int, dict] = {}
-        self._pairs: dict[tuple[int, int], dict] = {}  # (a, b) -> {target [h,w,2], weight [h,w,2], reflows}
+        self._pairs: dict[tuple[int, int], dict] = {}  # (a, b) -> {target, weight [h,w,2], reflows, start [h,w,2]|None}
 
     # ------------------------------------------------------------------ frames
     def add_frame(self, idx: int, image: Tensor, depth: Optional[Tensor]) -> None:
@@ -327,9 +327,21 @@ class ClassicalUpdate:
         s2 = blocks(fa["grad2"], B).mean(-1).permute(1, 2, 0)  # [h, w, 2]
         tau2 = c.texture_tau**2
         weight = cell_w[..., None] * (s2 / (s2 + tau2) if tau2 > 0 else torch.ones_like(s2))
-        return {"target": target.float(), "weight": weight.clamp(0.0, 1.0).float(), "reflows": 0}
+        return {"target": target.float(), "weight": weight.clamp(0.0, 1.0).float()}
 
-    def _compute_pair(self, a: int, b: int, init_ab: np.ndarray, init_ba: Optional[np.ndarray], reflows: int) -> None:
+    def _compute_pair(
+        self,
+        a: int,
+        b: int,
+        init_ab: Optional[np.ndarray],
+        init_ba: Optional[np.ndarray],
+        reflows: int,
+        start_ab: Optional[Tensor],
+        start_ba: Optional[Tensor],
+    ) -> None:
+        """Flows a->b and b->a (from the pixel inits, flow-res px) -> cached cells of both directions.
+
+        start_*: the 1/8-grid induced coords the inits came from (kept for the staleness test)."""
         fa, fb = self._frame(a), self._frame(b)
         if fa["shape"] != fb["shape"]:
             raise ValueError(f"frames {a} and {b} differ in size: {fa['shape']} vs {fb['shape']}")
@@ -343,11 +355,25 @@ class ClassicalUpdate:
         f_ba = self._flow(fb["u8"], fa["u8"], init_ba)
         t_ab = torch.from_numpy(f_ab).permute(2, 0, 1).to(self.device)
         t_ba = torch.from_numpy(f_ba).permute(2, 0, 1).to(self.device)
-        self._pairs[(a, b)] = self._cells(a, b, t_ab, t_ba)
-        self._pairs[(a, b)]["reflows"] = reflows
-        if (b, a) not in self._pairs or reflows > 0:
-            self._pairs[(b, a)] = self._cells(b, a, t_ba, t_ab)
-            self._pairs[(b, a)]["reflows"] = reflows
+        self._pairs[(a, b)] = {**self._cells(a, b, t_ab, t_ba), "reflows": reflows, "start": start_ab}
+        if (b, a) not in self._pairs or reflows > 0 or start_ba is not None:
+            self._pairs[(b, a)] = {**self._cells(b, a, t_ba, t_ab), "reflows": reflows, "start": start_ba}
+
+    def _stale(self, cached: dict, coords: Tensor, valid: Tensor) -> bool:
+        """Recompute a cached pair? When the induced coords moved more than ``reflow_cells`` (median
+        over valid cells) from those the flow was started from (or, for a pair computed as the reverse
+        of another edge, from its confident targets), at most ``max_reflows`` times."""
+        if not self.cfg.init_from_poses or cached["reflows"] >= self.cfg.max_reflows:
+            return False
+        if cached["start"] is not None:
+            sel = valid
+            ref = cached["start"]
+        else:
+            sel = (cached["weight"].min(-1).values > 0.5) & valid
+            ref = cached["target"]
+        if not bool(sel.any()):
+            return False
+        return float((coords[sel] - ref[sel]).norm(dim=-1).median()) > self.cfg.reflow_cells
 
     def update(self, ii: Tensor, jj: Tensor, coords: Tensor, valid: Tensor) -> FlowRevision:
         """Flow revision of E edges; see :meth:`dgslam.frontend.update.UpdateOperator.update`.
@@ -367,19 +393,15 @@ class ClassicalUpdate:
             if coords.shape[1:3] != (H // 8, W // 8):
                 raise ValueError(f"edge {a}->{b}: coords grid {tuple(coords.shape[1:3])} != 1/8 grid {(H // 8, W // 8)}")
             cached = self._pairs.get((a, b))
-            if cached is not None:
-                if cached["reflows"] >= self.cfg.max_reflows:
-                    continue
-                conf = (cached["weight"].min(-1).values > 0.5) & valid[e]
-                if not conf.any():
-                    continue
-                dev = (coords[e][conf] - cached["target"][conf]).norm(dim=-1).median()
-                if float(dev) <= self.cfg.reflow_cells:
-                    continue
-            init_ab = self._init_flow(coords[e], valid[e]) if self.cfg.init_from_poses else None
+            if cached is not None and not self._stale(cached, coords[e], valid[e]):
+                continue
             r = index.get((b, a))
-            init_ba = self._init_flow(coords[r], valid[r]) if (r is not None and self.cfg.init_from_poses) else None
-            self._compute_pair(a, b, init_ab, init_ba, 0 if cached is None else cached["reflows"] + 1)
+            start_ab = coords[e] if self.cfg.init_from_poses else None
+            start_ba = coords[r] if (r is not None and self.cfg.init_from_poses) else None
+            init_ab = self._init_flow(coords[e], valid[e]) if start_ab is not None else None
+            init_ba = self._init_flow(coords[r], valid[r]) if start_ba is not None else None
+            reflows = 0 if cached is None else cached["reflows"] + 1
+            self._compute_pair(a, b, init_ab, init_ba, reflows, start_ab, start_ba)
         target = torch.stack([self._pairs[(a, b)]["target"] for a, b in zip(ia, ja)])
         weight = torch.stack([self._pairs[(a, b)]["weight"] for a, b in zip(ia, ja)])
         return FlowRevision(target=target, weight=weight)

@@ -19,7 +19,7 @@ class ClassicalFlowConfig:
     depth_fit_points: int = 4096  # about this many pixels (a regular subsample) enter the rigid depth fit
     texture_tau: float = 0.004  # intensity per pixel; rms gradient along an axis at which that axis' weight halves
     affine_ridge: float = 0.01  # ridge on the slopes of the per-cell affine flow fit (pixels^-2 per unit weight)
-    reflow_cells: float = 1.0  # 1/8-grid px; recompute a cached pair when the induced coords' median distance exceeds this
+    reflow_cells: float = 1.0  # 1/8-grid px; recompute a cached pair when the induced coords moved this far (median) from those its flow started from
     max_reflows: int = 1  # times a pair's flow may be recomputed from newer induced coords
 
 
