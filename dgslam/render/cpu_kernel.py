@@ -31,7 +31,7 @@ def build_directory() -> Path:
 
 
 def _cflags() -> list[str]:
-    flags = ["-O3", "-std=c++17", "-fopenmp", "-ffp-contract=off"]
+    flags = ["-O3", "-fopenmp", "-ffp-contract=off"]
     # -march=native is only safe when the cache is not shared between machines; opt out with DGSLAM_NO_NATIVE=1.
     if platform.machine() in ("x86_64", "AMD64") and not os.environ.get("DGSLAM_NO_NATIVE"):
         flags.append("-march=native")

@@ -31,25 +31,44 @@ constexpr float ALPHA_MAX = 0.99f;
 constexpr float T_MIN = 1e-4f;
 constexpr int NG = 10;  // gradient record per pair: mx, my, a, b, c, o, r, g, b, z
 
-// exp(x) for x <= 0 (Cody-Waite range reduction + Cephes degree-6 polynomial, ~1 ulp), branch-free so loops
-// that call it vectorise. Inputs below -87 are clamped (the result is then far below the 1/255 cut-off anyway).
-inline float exp_nonpos(float x) {
-  x = std::max(x, -87.0f);
-  x = std::min(x, 0.0f);
-  const float fi = std::floor(x * 1.44269504088896341f + 0.5f);
-  float f = x - fi * 0.693359375f;
+// 16 lanes = one tile row. GCC/Clang vector extensions: the compiler maps them onto whatever SIMD the target has
+// (AVX-512: one register, AVX2: two, SSE: four), so the inner loops are vectorised by construction.
+typedef float v16f __attribute__((vector_size(64)));
+typedef int32_t v16i __attribute__((vector_size(64)));
+
+inline v16f splat(float x) { return v16f{} + x; }
+inline v16i splati(int32_t x) { return v16i{} + x; }
+inline v16f sel(v16i m, v16f a, v16f b) { return m ? a : b; }
+inline v16i seli(v16i m, v16i a, v16i b) { return m ? a : b; }
+inline bool any(v16i m) {
+  int32_t r = 0;
+  for (int i = 0; i < 16; ++i) r |= m[i];
+  return r != 0;
+}
+inline float hsum(v16f v) {  // fixed lane order: deterministic
+  float s = 0.0f;
+  for (int i = 0; i < 16; ++i) s += v[i];
+  return s;
+}
+
+// exp(x) for x <= 0 (Cody-Waite range reduction + Cephes degree-6 polynomial, ~1 ulp). Inputs below -87 are
+// clamped (the result is then far below the 1/255 alpha cut-off anyway), positive inputs are clamped to 0.
+inline v16f exp_nonpos(v16f x) {
+  x = sel(x < -87.0f, splat(-87.0f), x);
+  x = sel(x > 0.0f, splat(0.0f), x);
+  const v16f t = x * 1.44269504088896341f;
+  const v16f fi = (t + 12582912.0f) - 12582912.0f;  // round to nearest integer (|t| < 2^22)
+  v16f f = x - fi * 0.693359375f;
   f = f + fi * 2.12194440e-4f;
-  float y = 1.9875691500e-4f;
+  v16f y = splat(1.9875691500e-4f);
   y = y * f + 1.3981999507e-3f;
   y = y * f + 8.3334519073e-3f;
   y = y * f + 4.1665795894e-2f;
   y = y * f + 1.6666665459e-1f;
   y = y * f + 5.0000001201e-1f;
   y = y * (f * f) + f + 1.0f;
-  const int32_t bits = (static_cast<int32_t>(fi) + 127) << 23;
-  float scale;
-  std::memcpy(&scale, &bits, sizeof(float));
-  return y * scale;
+  const v16i bits = (__builtin_convertvector(fi, v16i) + 127) << 23;
+  return y * (v16f)bits;
 }
 
 struct Gauss {  // per-Gaussian data packed for the inner loops
@@ -186,15 +205,23 @@ std::vector<torch::Tensor> forward(torch::Tensor means, torch::Tensor conics, to
   for (int t = 0; t < n_tiles; ++t) {
     const int tx0 = (t % tiles_x) * TILE, ty0 = (t / tiles_x) * TILE;
     const int rows = std::min(TILE, H - ty0), cols = std::min(TILE, W - tx0);
-    alignas(64) float T[TPIX], C0[TPIX], C1[TPIX], C2[TPIX], D[TPIX];
-    alignas(64) int32_t L[TPIX], done[TPIX];
-    alignas(64) float lane_x[TILE];
-    for (int i = 0; i < TPIX; ++i) {
-      T[i] = 1.0f; C0[i] = C1[i] = C2[i] = D[i] = 0.0f; L[i] = 0;
-      // Lanes outside the image count as already finished.
-      done[i] = ((i % TILE) < cols && (i / TILE) < rows) ? 0 : 1;
+    // Per-pixel state, one 16-lane vector per tile row.
+    v16f T[TILE], C0[TILE], C1[TILE], C2[TILE], D[TILE];
+    v16i L[TILE], live[TILE];  // live: -1 while the pixel still composites (0 outside the image / terminated)
+    int row_live[TILE];
+    v16f lane_x;
+    v16i in_cols;
+    for (int x = 0; x < TILE; ++x) {
+      lane_x[x] = static_cast<float>(tx0 + x);
+      in_cols[x] = x < cols ? -1 : 0;
     }
-    for (int x = 0; x < TILE; ++x) lane_x[x] = static_cast<float>(tx0 + x);
+    for (int yy = 0; yy < TILE; ++yy) {
+      T[yy] = splat(1.0f);
+      C0[yy] = C1[yy] = C2[yy] = D[yy] = splat(0.0f);
+      L[yy] = splati(0);
+      live[yy] = yy < rows ? in_cols : splati(0);
+      row_live[yy] = yy < rows ? cols : 0;
+    }
     int n_live = rows * cols;
     const int k_end = offs[t + 1];
     for (int k = offs[t]; k < k_end && n_live > 0; ++k) {
@@ -202,48 +229,49 @@ std::vector<torch::Tensor> forward(torch::Tensor means, torch::Tensor conics, to
       const Gauss g = gs[gi];
       const Range& q = ranges[gi];
       const int y_lo = std::max(q.y0, ty0), y_hi = std::min(q.y1, ty0 + rows - 1);
-      const int slot = k - offs[t] + 1;
-      int n_term = 0;
+      const v16i slot = splati(k - offs[t] + 1);
+      const v16f dx = lane_x - g.mx;
+      const v16f adx2 = g.a * dx * dx;
+      const v16i in_x = (dx <= g.r) & (dx >= -g.r);
       for (int y = y_lo; y <= y_hi; ++y) {
+        const int row = y - ty0;
         const float dy = static_cast<float>(y) - g.my;
-        if (std::fabs(dy) > g.r) continue;
-        const int row = (y - ty0) * TILE;
-        float* Tr = T + row; float* c0 = C0 + row; float* c1 = C1 + row; float* c2 = C2 + row;
-        float* dr = D + row; int32_t* lr = L + row; int32_t* dn = done + row;
-#pragma omp simd reduction(+ : n_term)
-        for (int x = 0; x < TILE; ++x) {
-          const float dx = lane_x[x] - g.mx;
-          const float power = -0.5f * (g.a * dx * dx + g.c * dy * dy) - g.b * dx * dy;
-          const float alpha = std::min(ALPHA_MAX, g.o * exp_nonpos(power));
-          const bool valid = (dn[x] == 0) & (std::fabs(dx) <= g.r) & (power <= 0.0f) & (alpha >= ALPHA_MIN);
-          const float t_old = Tr[x];
-          const float t_new = t_old * (1.0f - alpha);
-          const bool term = valid & (t_new < T_MIN);
-          const bool comp = valid & !term;
-          const float w = comp ? alpha * t_old : 0.0f;
-          c0[x] += w * g.cr;
-          c1[x] += w * g.cg;
-          c2[x] += w * g.cb;
-          dr[x] += w * g.z;
-          Tr[x] = comp ? t_new : t_old;
-          lr[x] = comp ? slot : lr[x];
-          dn[x] = term ? 1 : dn[x];
-          n_term += term ? 1 : 0;
+        if (std::fabs(dy) > g.r || row_live[row] == 0) continue;
+        const v16f power = -0.5f * (adx2 + g.c * dy * dy) - g.b * dx * dy;  // keep in sync with backward
+        const v16f oe = g.o * exp_nonpos(power);
+        const v16f alpha = sel(oe < ALPHA_MAX, oe, splat(ALPHA_MAX));
+        const v16i valid = live[row] & in_x & (power <= 0.0f) & (alpha >= ALPHA_MIN);
+        const v16f t_old = T[row];
+        const v16f t_new = t_old * (1.0f - alpha);
+        const v16i term = valid & (t_new < T_MIN);
+        const v16i comp = valid & ~term;
+        const v16f w = sel(comp, alpha * t_old, splat(0.0f));
+        C0[row] += w * g.cr;
+        C1[row] += w * g.cg;
+        C2[row] += w * g.cb;
+        D[row] += w * g.z;
+        T[row] = sel(comp, t_new, t_old);
+        L[row] = seli(comp, slot, L[row]);
+        if (any(term)) {
+          live[row] &= ~term;
+          int n_term = 0;
+          for (int x = 0; x < TILE; ++x) n_term += term[x] != 0;
+          row_live[row] -= n_term;
+          n_live -= n_term;
         }
       }
-      n_live -= n_term;
     }
     for (int yy = 0; yy < rows; ++yy) {
       for (int xx = 0; xx < cols; ++xx) {
-        const int i = yy * TILE + xx;
         const int64_t p = static_cast<int64_t>(ty0 + yy) * W + tx0 + xx;
-        out_c[p] = C0[i] + T[i] * bg0;
-        out_c[HW + p] = C1[i] + T[i] * bg1;
-        out_c[2 * HW + p] = C2[i] + T[i] * bg2;
-        out_d[p] = D[i];
-        out_a[p] = 1.0f - T[i];
-        out_t[p] = T[i];
-        out_l[p] = L[i];
+        const float tv = T[yy][xx];
+        out_c[p] = C0[yy][xx] + tv * bg0;
+        out_c[HW + p] = C1[yy][xx] + tv * bg1;
+        out_c[2 * HW + p] = C2[yy][xx] + tv * bg2;
+        out_d[p] = D[yy][xx];
+        out_a[p] = 1.0f - tv;
+        out_t[p] = tv;
+        out_l[p] = L[yy][xx];
       }
     }
   }
@@ -274,6 +302,16 @@ std::vector<torch::Tensor> backward(torch::Tensor means, torch::Tensor conics, t
   const int32_t* offs = t_offs.data_ptr<int32_t>();
   const int32_t* ids = t_ids.data_ptr<int32_t>();
   const int64_t n_pairs = t_ids.numel();
+  // Same row ranges as the forward binning (only Gaussians present in the tile lists are ever looked up).
+  std::vector<Range> ranges(N);
+  {
+    const float* mp = means.data_ptr<float>();
+    const int32_t* rp = radii.data_ptr<int32_t>();
+    for (int64_t k = 0; k < n_pairs; ++k) {
+      const int32_t i = ids[k];
+      ranges[i] = pixel_range(mp[2 * i], mp[2 * i + 1], rp[i], W, H);
+    }
+  }
   std::vector<float> rec(static_cast<size_t>(n_pairs) * NG);
   if (poison) std::fill(rec.begin(), rec.end(), std::numeric_limits<float>::quiet_NaN());
   const float* tf = tfin.data_ptr<float>();
@@ -290,32 +328,38 @@ std::vector<torch::Tensor> backward(torch::Tensor means, torch::Tensor conics, t
   for (int t = 0; t < n_tiles; ++t) {
     const int tx0 = (t % tiles_x) * TILE, ty0 = (t / tiles_x) * TILE;
     const int rows = std::min(TILE, H - ty0), cols = std::min(TILE, W - tx0);
-    alignas(64) float T[TPIX], S0[TPIX], S1[TPIX], S2[TPIX], SD[TPIX], TF[TPIX];
-    alignas(64) float G0[TPIX], G1[TPIX], G2[TPIX], GD[TPIX], GA[TPIX];
-    alignas(64) int32_t L[TPIX];
-    alignas(64) float lane_x[TILE];
-    int kmax = 0;
-    for (int i = 0; i < TPIX; ++i) {
-      const int yy = i / TILE, xx = i % TILE;
-      const bool in = yy < rows && xx < cols;
-      const int64_t p = in ? static_cast<int64_t>(ty0 + yy) * W + tx0 + xx : 0;
-      const float tfv = in ? tf[p] : 1.0f;
-      T[i] = tfv;
-      TF[i] = tfv;
-      L[i] = in ? lp[p] : 0;
-      G0[i] = in ? gc[p] : 0.0f;
-      G1[i] = in ? gc[HW + p] : 0.0f;
-      G2[i] = in ? gc[2 * HW + p] : 0.0f;
-      GD[i] = in ? gd[p] : 0.0f;
-      GA[i] = in ? ga[p] : 0.0f;
-      // Suffix sums of what lies behind the current Gaussian (the background term included for colour).
-      S0[i] = tfv * bgp[0];
-      S1[i] = tfv * bgp[1];
-      S2[i] = tfv * bgp[2];
-      SD[i] = 0.0f;
-      kmax = std::max(kmax, L[i]);
-    }
+    v16f T[TILE], S0[TILE], S1[TILE], S2[TILE], SD[TILE], TF[TILE];
+    v16f G0[TILE], G1[TILE], G2[TILE], GD[TILE], GA[TILE];
+    v16i L[TILE];
+    int row_lmax[TILE];
+    v16f lane_x;
     for (int x = 0; x < TILE; ++x) lane_x[x] = static_cast<float>(tx0 + x);
+    int kmax = 0;
+    for (int yy = 0; yy < TILE; ++yy) {
+      row_lmax[yy] = 0;
+      for (int xx = 0; xx < TILE; ++xx) {
+        const bool in = yy < rows && xx < cols;
+        const int64_t p = in ? static_cast<int64_t>(ty0 + yy) * W + tx0 + xx : 0;
+        const float tfv = in ? tf[p] : 1.0f;
+        T[yy][xx] = tfv;
+        TF[yy][xx] = tfv;
+        L[yy][xx] = in ? lp[p] : 0;
+        G0[yy][xx] = in ? gc[p] : 0.0f;
+        G1[yy][xx] = in ? gc[HW + p] : 0.0f;
+        G2[yy][xx] = in ? gc[2 * HW + p] : 0.0f;
+        GD[yy][xx] = in ? gd[p] : 0.0f;
+        GA[yy][xx] = in ? ga[p] : 0.0f;
+        // Suffix sums of what lies behind the current Gaussian (the background term included for colour).
+        S0[yy][xx] = tfv * bgp[0];
+        S1[yy][xx] = tfv * bgp[1];
+        S2[yy][xx] = tfv * bgp[2];
+        SD[yy][xx] = 0.0f;
+        row_lmax[yy] = std::max(row_lmax[yy], L[yy][xx]);
+      }
+      kmax = std::max(kmax, row_lmax[yy]);
+      // dL/dalpha_out * T_final appears in every dL/dalpha_i: fold it once.
+      GA[yy] = GA[yy] * TF[yy];
+    }
     const int k0 = offs[t];
     // Records past the last contributor of every pixel are zero (written, not left uninitialised).
     for (int64_t k = k0 + kmax; k < offs[t + 1]; ++k)
@@ -324,56 +368,52 @@ std::vector<torch::Tensor> backward(torch::Tensor means, torch::Tensor conics, t
       const int k = k0 + s - 1;
       const int gi = ids[k];
       const Gauss g = gs[gi];
-      const float rf = g.r;
-      const int y_lo = std::max(static_cast<int>(std::max(std::floor(g.my - rf), 0.0f)), ty0);
-      const int y_hi = std::min(static_cast<int>(std::min(std::ceil(g.my + rf), static_cast<float>(H - 1))),
-                                ty0 + rows - 1);
-      float a_mx = 0, a_my = 0, a_a = 0, a_b = 0, a_c = 0, a_o = 0, a_r = 0, a_g = 0, a_bl = 0, a_z = 0;
+      const Range& q = ranges[gi];
+      const int y_lo = std::max(q.y0, ty0), y_hi = std::min(q.y1, ty0 + rows - 1);
+      const v16f dx = lane_x - g.mx;
+      const v16f adx2 = g.a * dx * dx;
+      const v16i in_x = (dx <= g.r) & (dx >= -g.r);
+      const v16i sv = splati(s);
+      v16f a_mx{}, a_my{}, a_a{}, a_b{}, a_c{}, a_o{}, a_r{}, a_g{}, a_bl{}, a_z{};
       for (int y = y_lo; y <= y_hi; ++y) {
+        const int row = y - ty0;
         const float dy = static_cast<float>(y) - g.my;
-        if (std::fabs(dy) > rf) continue;
-        const int row = (y - ty0) * TILE;
-#pragma omp simd reduction(+ : a_mx, a_my, a_a, a_b, a_c, a_o, a_r, a_g, a_bl, a_z)
-        for (int x = 0; x < TILE; ++x) {
-          const int i = row + x;
-          const float dx = lane_x[x] - g.mx;
-          const float power = -0.5f * (g.a * dx * dx + g.c * dy * dy) - g.b * dx * dy;
-          const float e = exp_nonpos(power);
-          const float og = g.o * e;
-          const float alpha = std::min(ALPHA_MAX, og);
-          const bool valid = (s <= L[i]) & (std::fabs(dx) <= rf) & (power <= 0.0f) & (alpha >= ALPHA_MIN);
-          const float one_m = 1.0f - alpha;
-          const float inv = 1.0f / one_m;
-          const float t_before = T[i] * inv;
-          const float w = alpha * t_before;
-          const float g0 = G0[i], g1 = G1[i], g2 = G2[i], gdv = GD[i];
-          float dl_da = g0 * (g.cr * t_before - S0[i] * inv) + g1 * (g.cg * t_before - S1[i] * inv) +
-                        g2 * (g.cb * t_before - S2[i] * inv) + gdv * (g.z * t_before - SD[i] * inv) +
-                        GA[i] * TF[i] * inv;
-          dl_da = valid ? dl_da : 0.0f;
-          const float wv = valid ? w : 0.0f;
-          a_r += wv * g0;
-          a_g += wv * g1;
-          a_bl += wv * g2;
-          a_z += wv * gdv;
-          const bool unclamped = og <= ALPHA_MAX;
-          const float dl_dpow = unclamped ? dl_da * alpha : 0.0f;
-          a_o += unclamped ? dl_da * e : 0.0f;
-          a_a += -0.5f * dl_dpow * dx * dx;
-          a_b += -dl_dpow * dx * dy;
-          a_c += -0.5f * dl_dpow * dy * dy;
-          a_mx += dl_dpow * (g.a * dx + g.b * dy);
-          a_my += dl_dpow * (g.b * dx + g.c * dy);
-          S0[i] += wv * g.cr;
-          S1[i] += wv * g.cg;
-          S2[i] += wv * g.cb;
-          SD[i] += wv * g.z;
-          T[i] = valid ? t_before : T[i];
-        }
+        if (std::fabs(dy) > g.r || row_lmax[row] < s) continue;
+        const v16f power = -0.5f * (adx2 + g.c * dy * dy) - g.b * dx * dy;  // keep in sync with forward
+        const v16f e = exp_nonpos(power);
+        const v16f oe = g.o * e;
+        const v16f alpha = sel(oe < ALPHA_MAX, oe, splat(ALPHA_MAX));
+        const v16i valid = (sv <= L[row]) & in_x & (power <= 0.0f) & (alpha >= ALPHA_MIN);
+        if (!any(valid)) continue;
+        const v16f inv = 1.0f / (1.0f - alpha);
+        const v16f t_before = T[row] * inv;
+        const v16f wv = sel(valid, alpha * t_before, splat(0.0f));
+        const v16f g0 = G0[row], g1 = G1[row], g2 = G2[row], gdv = GD[row];
+        const v16f dl_da_all = g0 * (g.cr * t_before - S0[row] * inv) + g1 * (g.cg * t_before - S1[row] * inv) +
+                               g2 * (g.cb * t_before - S2[row] * inv) + gdv * (g.z * t_before - SD[row] * inv) +
+                               GA[row] * inv;
+        const v16i through = valid & (oe <= ALPHA_MAX);  // the clamp passes no gradient
+        const v16f dl_da = sel(through, dl_da_all, splat(0.0f));
+        a_r += wv * g0;
+        a_g += wv * g1;
+        a_bl += wv * g2;
+        a_z += wv * gdv;
+        const v16f dl_dpow = dl_da * alpha;
+        a_o += dl_da * e;
+        a_a += -0.5f * dl_dpow * dx * dx;
+        a_b += -dl_dpow * dx * dy;
+        a_c += -0.5f * dl_dpow * dy * dy;
+        a_mx += dl_dpow * (g.a * dx + g.b * dy);
+        a_my += dl_dpow * (g.b * dx + g.c * dy);
+        S0[row] += wv * g.cr;
+        S1[row] += wv * g.cg;
+        S2[row] += wv * g.cb;
+        SD[row] += wv * g.z;
+        T[row] = sel(valid, t_before, T[row]);
       }
       float* r = recp + static_cast<int64_t>(k) * NG;
-      r[0] = a_mx; r[1] = a_my; r[2] = a_a; r[3] = a_b; r[4] = a_c;
-      r[5] = a_o; r[6] = a_r; r[7] = a_g; r[8] = a_bl; r[9] = a_z;
+      r[0] = hsum(a_mx); r[1] = hsum(a_my); r[2] = hsum(a_a); r[3] = hsum(a_b); r[4] = hsum(a_c);
+      r[5] = hsum(a_o); r[6] = hsum(a_r); r[7] = hsum(a_g); r[8] = hsum(a_bl); r[9] = hsum(a_z);
     }
   }
 
