@@ -445,3 +445,32 @@ def test_texture_fast_path_matches_reference():
     p = rng.uniform(-60, 60, (5000, 3)).astype(np.float32)
     f = rng.uniform(0.5, 2, 5000).astype(np.float32)
     np.testing.assert_allclose(tex.octaves(p, f), tex.octaves(p, f, reference=True), atol=1e-5)
+
+
+def test_people_walk_swing_limbs_sit_and_stand():
+    from dgslam.data.synthetic.actors import Person
+    from dgslam.data.synthetic.config import PersonConfig
+    from dgslam.data.synthetic.materials import MaterialTable
+
+    cfg = PersonConfig(waypoints=[[1.0, 1.0], [3.0, 1.0], [3.0, 3.0]], speed=1.0, sit_at=1, sit_yaw=90.0, sit_duration=1.0, loop=False)
+    p = Person(cfg, MaterialTable(np.random.default_rng(0)), 20.0, np.random.default_rng(0))
+
+    def pelvis(t):
+        return p.parts(t)[0].pose[:3, 3]
+
+    def feet(t):
+        return [q.pose[:3, 3] for q in p.parts(t) if q.mesh is p.meshes["foot"]]
+
+    # walking along +x: the pelvis advances at the set speed, the feet alternate
+    assert pelvis(1.0)[0] - pelvis(0.5)[0] == pytest.approx(0.5, abs=0.05)
+    f1, f2 = feet(0.6), feet(0.95)
+    assert np.sign(f1[0][0] - f1[1][0]) != np.sign(f2[0][0] - f2[1][0])
+    # at the chair: turned to face +y, sitting lowers the pelvis by about a thigh length, then standing up restores it
+    standing = pelvis(0.2)[2]
+    times = np.arange(2.0, 8.0, 0.05)
+    heights = np.array([pelvis(t)[2] for t in times])
+    assert heights.min() < standing - 0.3 and heights[-1] == pytest.approx(standing, abs=0.05)
+    seated_t = times[heights.argmin()]
+    yaw = np.arctan2(p.parts(seated_t)[0].pose[1, 0], p.parts(seated_t)[0].pose[0, 0])
+    assert np.degrees(yaw) == pytest.approx(90.0, abs=5)
+    assert p.chair() is not None

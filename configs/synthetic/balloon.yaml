@@ -10,10 +10,10 @@ camera:
   rot_amplitude: [5.0, 4.0, 2.0]
   rot_speed: 5.0
 balloons:
-  - center: [3.0, 2.0, 1.3]
-    amplitude: [0.8, 0.5, 0.35]
+  - center: [3.0, 1.8, 1.3]
+    amplitude: [0.7, 0.4, 0.35]
     speed: 0.7
-    radius: 0.22
+    radius: 0.26
   - center: [2.6, 2.8, 1.5]
     amplitude: [0.9, 0.4, 0.4]
     speed: 0.9

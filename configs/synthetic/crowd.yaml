@@ -10,17 +10,17 @@ camera:
   rot_amplitude: [6.0, 4.0, 2.0]
   rot_speed: 6.0
 people:
-  - waypoints: [[1.3, 2.4], [4.7, 2.3], [4.5, 3.2], [1.6, 3.1]]
+  - waypoints: [[2.4, 2.1], [4.4, 2.0], [4.3, 3.0], [1.7, 2.9], [1.8, 2.2]]
     speed: 1.0
     look: 0
-  - waypoints: [[5.3, 3.4], [3.2, 3.7], [2.0, 2.1], [1.0, 2.6]]
+  - waypoints: [[4.4, 3.5], [3.2, 3.7], [2.2, 2.4], [1.2, 2.6]]
     speed: 0.9
     sit_at: 1
     sit_yaw: -90.0
     sit_duration: 1.0
     height: 1.68
     look: 1
-  - waypoints: [[4.6, 1.35], [1.4, 1.45]]
+  - waypoints: [[4.6, 1.25], [1.4, 1.3]]
     speed: 0.8
     start: 0.3
     height: 1.8
@@ -36,6 +36,6 @@ balloons:
     speed: 0.7
     radius: 0.22
 boxes:
-  - waypoints: [[2.2, 2.0], [4.6, 2.1], [3.0, 2.2]]
+  - waypoints: [[2.2, 2.5], [4.6, 2.6], [3.0, 2.7]]
     size: [0.6, 0.45, 0.45]
     speed: 0.4

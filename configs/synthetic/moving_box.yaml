@@ -10,10 +10,10 @@ camera:
   rot_amplitude: [5.0, 4.0, 0.0]
   rot_speed: 5.0
 boxes:
-  - waypoints: [[1.5, 2.2], [4.5, 2.5]]
-    size: [0.6, 0.45, 0.45]
+  - waypoints: [[2.3, 2.5], [4.0, 2.6]]
+    size: [0.8, 0.6, 0.6]
     speed: 0.45
-  - waypoints: [[4.6, 3.1], [1.8, 2.9]]
-    size: [0.45, 0.35, 0.3]
+  - waypoints: [[4.2, 2.2], [1.9, 2.1]]
+    size: [0.5, 0.4, 0.35]
     speed: 0.6
-    lift: 0.75
+    lift: 0.8

@@ -253,7 +253,7 @@ class Balloon:
         self.path = WanderPath(rng, cfg.amplitude, cfg.speed, cfg.speed_variation, cfg.components, duration)
         self.spin = rng.uniform(-0.8, 0.8)
         r = cfg.radius
-        self.mesh = ellipsoid(r, r, 1.15 * r, 18, 12)
+        self.mesh = ellipsoid(r, r, 1.15 * r, 40, 24)
         self.mat = mats.add(rng.uniform(0.2, 1.0, 3), rng.uniform(0.2, 1.0, 3), contrast=0.25, freq=2.0, pattern=PATTERN_POSTER)
         self.tex_off = rng.uniform(-50, 50, 3)
 

@@ -167,14 +167,22 @@ def _ts(t: float) -> str:
     return f"{t:.6f}"
 
 
-def write_sequence(cfg: SyntheticPreset, out: Path, progress: bool = True) -> dict:
-    """Render ``cfg`` into the (existing, empty) folder ``out``; returns the manifest."""
+def write_sequence(cfg: SyntheticPreset, out: Path, progress: bool = True, timings: dict | None = None) -> dict:
+    """Render ``cfg`` into the (existing, empty) folder ``out``; returns the manifest.
+
+    ``timings`` (optional dict) receives wall and CPU seconds of the setup (world + static cloud and
+    mesh) and of the frames (render, sensor model, PNG writing); they are never written to disk.
+    """
+    import time
+
     from tqdm import tqdm
 
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     world = build_world(cfg)
     for sub in ("rgb", "depth", "dynamic_mask", "semantic_mask"):
         (out / sub).mkdir(parents=True, exist_ok=True)
     n_points = write_static_geometry(world, out)
+    wall1, cpu1 = time.perf_counter(), time.process_time()
     rgb_lines = ["# color images", "# synthetic dgslam sequence", "# timestamp filename"]
     depth_lines = ["# depth maps", "# synthetic dgslam sequence", "# timestamp filename"]
     gt_lines = ["# ground truth trajectory (camera-to-world)", "# synthetic dgslam sequence", "# timestamp tx ty tz qx qy qz qw"]
@@ -198,6 +206,8 @@ def write_sequence(cfg: SyntheticPreset, out: Path, progress: bool = True) -> di
                 coverage[name].append(round(float((f.kind == k).mean()), 5))
         coverage["dynamic"].append(round(float((f.dynamic > 0).mean()), 5))
         coverage["valid_depth"].append(round(float((f.depth > 0).mean()), 5))
+    if timings is not None:
+        timings.update(setup_wall=wall1 - wall0, setup_cpu=cpu1 - cpu0, frames_wall=time.perf_counter() - wall1, frames_cpu=time.process_time() - cpu1)
     write_text_atomic(out / "rgb.txt", "\n".join(rgb_lines) + "\n")
     write_text_atomic(out / "depth.txt", "\n".join(depth_lines) + "\n")
     write_text_atomic(out / "groundtruth.txt", "\n".join(gt_lines) + "\n")

@@ -132,6 +132,15 @@ class Renderer:
         self._scene = _scene(static.mesh)
         self._dirs: dict = {}  # pixel direction grids per intrinsics
 
+    def _shade(self, tex: np.ndarray, material: np.ndarray, pts: np.ndarray, nrm: np.ndarray) -> np.ndarray:
+        """Albedo times ambient + two-sided Lambert from the ceiling light -> ``[N, 3]`` in [0, 1]."""
+        albedo = self.texture.albedo(tex, material, self.materials)
+        to_light = self.light - pts
+        dist = np.sqrt((to_light * to_light).sum(1))
+        lam = np.abs((nrm * to_light).sum(1)) / np.maximum(dist, 1e-6)
+        shade = AMBIENT + DIFFUSE * lam / (1 + 0.04 * dist * dist)
+        return np.clip(albedo * shade[:, None], 0, 1)
+
     def render(self, T_wc: np.ndarray, intr: Intrinsics, dynamic: DynamicGeometry | None = None) -> RenderOutput:
         """Noise-free render from camera-to-world pose ``T_wc [4, 4]``; ``dynamic`` = the moving parts (or None)."""
         key = (intr.fx, intr.fy, intr.cx, intr.cy, intr.width, intr.height)
@@ -177,13 +186,9 @@ class Renderer:
                 instance[near] = dynamic.instance[dp]
                 valid[near] = True
         rgb = np.zeros((H * W, 3), np.float32)
-        if valid.any():
-            albedo = self.texture.albedo(tex[valid], material[valid], self.materials)
-            to_light = self.light - pts[valid]
-            dist = np.sqrt((to_light * to_light).sum(1))
-            n = nrm[valid]
-            lam = np.abs((n * to_light).sum(1)) / np.maximum(dist, 1e-6)
-            shade = AMBIENT + DIFFUSE * lam / (1 + 0.04 * dist * dist)
-            rgb[valid] = np.clip(albedo * shade[:, None], 0, 1)
+        if valid.all():  # the usual case inside a closed room: no boolean-mask copies
+            rgb = self._shade(tex, material, pts, nrm)
+        elif valid.any():
+            rgb[valid] = self._shade(tex[valid], material[valid], pts[valid], nrm[valid])
         depth = np.where(valid, t, 0).astype(np.float32)
         return RenderOutput(depth.reshape(H, W), kind.reshape(H, W), instance.reshape(H, W), rgb.reshape(H, W, 3))

@@ -109,7 +109,7 @@ class SolidTexture:
             f = f * f * (3 - 2 * f)
             i = fl.astype(np.int32) & (LATTICE - 1)  # wrap (two's complement: negatives too)
             base = i[:, 0] + i[:, 1] * P + i[:, 2] * (P * P)
-            c = [Lp[base + o] for o in corner]
+            c = [np.take(Lp, base + o) for o in corner]
             fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
             x00 = c[0] + (c[1] - c[0]) * fx
             x10 = c[2] + (c[3] - c[2]) * fx

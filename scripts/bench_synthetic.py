@@ -1,0 +1,60 @@
+#!/usr/bin/env python
+"""Time the synthetic generator: full sequences (render + sensor + PNG writing) per preset.
+
+Prints one table row per preset: frames, seconds for the frames (wall and CPU), frames/s, the
+one-off setup (world, static cloud and mesh), and the ratio of the frame time to the target of
+60 s per 100 frames. The machine may be shared: the CPU column counts this process only.
+
+Usage::
+
+    python scripts/bench_synthetic.py --presets walking_xyz crowd --frames 100
+"""
+import argparse
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import torch  # noqa: E402
+
+from dgslam.data.synthetic import load_preset  # noqa: E402
+from dgslam.data.synthetic.generate import write_sequence  # noqa: E402
+from dgslam.utils.cli import add_override_argument  # noqa: E402
+
+TARGET_S_PER_100 = 60.0  # issue 3: 100 frames of 640 x 480 in under 60 s
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--presets", nargs="+", default=["static", "walking_xyz", "crowd"], help="preset names or YAML paths")
+    ap.add_argument("--frames", type=int, default=100, help="frames per preset")
+    ap.add_argument("--threads", type=int, default=2, help="torch threads")
+    add_override_argument(ap)
+    args = ap.parse_intermixed_args()
+    torch.set_num_threads(args.threads)
+    rows = []
+    for p in args.presets:
+        cfg = load_preset(p, [f"num_frames={args.frames}"] + list(args.overrides))
+        t: dict = {}
+        with tempfile.TemporaryDirectory(prefix="bench_synthetic_") as d:
+            write_sequence(cfg, Path(d), progress=False, timings=t)
+        rows.append((cfg.name, cfg.num_frames, f"{cfg.sensor.width}x{cfg.sensor.height}", t))
+        print(f"  {cfg.name}: {t['frames_wall']:.1f} s", file=sys.stderr)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"\nload average (1 min) at the end: {load:.1f} on {os.cpu_count()} CPUs\n")
+    head = "| preset | frames | size | frames wall s | frames CPU s | frames/s (wall) | frames/s (CPU) | wall / target | setup wall s |"
+    print(head)
+    print("|---|---:|---|---:|---:|---:|---:|---:|---:|")
+    for name, n, size, t in rows:
+        target = TARGET_S_PER_100 * n / 100.0
+        print(
+            f"| {name} | {n} | {size} | {t['frames_wall']:.1f} | {t['frames_cpu']:.1f} | {n / t['frames_wall']:.2f} | "
+            f"{n / t['frames_cpu']:.2f} | {t['frames_wall'] / target:.2f} | {t['setup_wall']:.1f} |"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
