@@ -68,7 +68,9 @@ def eval_sh(sh: Tensor, dirs: Tensor, degree: int) -> Tensor:
     if sh.shape[-2] < n:
         raise ValueError(f"SH degree {degree} needs {n} coefficients per channel, got {sh.shape[-2]}")
     basis = sh_basis(dirs, degree)  # [N, n]
-    return (basis.unsqueeze(-1) * sh[..., :n, :]).sum(-2)
+    if n == 1:
+        return basis * sh[..., 0, :]
+    return torch.matmul(basis.unsqueeze(-2), sh[..., :n, :]).squeeze(-2)  # one batched matmul (hot path)
 
 
 def sh_to_color(sh: Tensor, dirs: Tensor, degree: int) -> Tensor:
