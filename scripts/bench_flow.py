@@ -53,7 +53,7 @@ def parse_value(s: str):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tum", type=Path, default=DEFAULT_TUM, help="TUM-layout folder with groundtruth.txt")
-    ap.add_argument("--camera", default="fr1", help="TUM camera name fr1|fr2|fr3 (default fr1)")
+    ap.add_argument("--camera", default="", help="TUM camera fr1|fr2|fr3; default: manifest.json, else the name in the path")
     ap.add_argument("--resize", type=int, nargs=2, default=[320, 240], metavar=("W", "H"), help="working resolution")
     ap.add_argument("--no-undistort", action="store_true", help="keep the lens distortion (ground truth then assumes a pinhole)")
     ap.add_argument("--gaps", default="1,3,6", help="frame gaps of the evaluated pairs, comma-separated")
@@ -69,7 +69,7 @@ def main() -> int:
     torch.set_num_threads(args.threads)
     device = resolve_device(args.device)
 
-    seq = TUMSequence(args.tum, camera=args.camera, resize=args.resize, undistort=not args.no_undistort, gt_interpolate=True)
+    seq = TUMSequence(args.tum, camera=args.camera or None, resize=args.resize, undistort=not args.no_undistort, gt_interpolate=True)
     gt = seq.ground_truth
     if gt is None:
         raise SystemExit(f"{args.tum}: no groundtruth.txt")
@@ -111,7 +111,7 @@ def main() -> int:
 
     print(f"\n{args.tum.name} at {args.resize[0]}x{args.resize[1]}, gaps {gaps}, {len(pairs)} pairs (both directions), "
           f"undistort={not args.no_undistort}; EPE in working-res px")  # fmt: skip
-    hdr = f"{'init':5s} {'variant':24s} {'cells':>6s} {'cover':>6s} {'EPE med':>8s} {'mean':>7s} {'p90':>7s} {'>3px':>6s} {'untr.med':>8s} {'w-mean':>7s} {'init med':>8s} {'s/pair':>7s} {'ratio':>6s}"
+    hdr = f"{'init':5s} {'variant':24s} {'cells':>6s} {'cover':>6s} {'EPE med':>8s} {'mean':>7s} {'p90':>7s} {'>3px':>6s} {'untr.med':>8s} {'w-mean':>7s} {'init med':>8s} {'ph.flow':>7s} {'ph.GT':>6s} {'s/pair':>7s} {'ratio':>6s}"
     print(hdr)
     for init in inits:
         sub = [r for r in rows if r["init"] == init]
@@ -120,7 +120,7 @@ def main() -> int:
             print(
                 f"{init:5s} {r['variant']:24s} {r['cells']:6d} {r['coverage']:6.2f} {r['epe_median']:8.3f} {r['epe_mean']:7.3f} "
                 f"{r['epe_p90']:7.3f} {r['outliers']:6.3f} {r['epe_untrusted_median']:8.3f} {r['epe_weighted']:7.3f} "
-                f"{r['init_epe_median']:8.3f} {r['seconds_per_pair']:7.3f} {r['epe_median'] / ref:6.2f}"
+                f"{r['init_epe_median']:8.3f} {r['photo_flow']:7.2f} {r['photo_gt']:6.2f} {r['seconds_per_pair']:7.3f} {r['epe_median'] / ref:6.2f}"
             )
     if args.json:
         write_json_atomic(args.json, rows)

@@ -261,3 +261,22 @@ def test_stale_pair_is_recomputed_from_better_induced_coords():
     entry = op._pairs[(0, 1)]
     run(op, scene)  # max_reflows = 1: no further recomputation
     assert op._pairs[(0, 1)] is entry
+
+
+def test_flow_eval_ground_truth_matches_the_plane_homography():
+    from dgslam.frontend.flow_eval import cell_ground_truth, patch_residual
+    from dgslam.geometry.camera import Intrinsics
+
+    R, t = MOTION
+    a, b, za, zb, Hab, _ = plane_scene(R, t)
+    T = torch.eye(4, dtype=torch.float64)
+    T[:3, :3] = torch.from_numpy(R)
+    T[:3, 3] = torch.from_numpy(t)
+    coords, ok = cell_ground_truth(za, Intrinsics(FX, FY, CX, CY, W, H), T)
+    assert ok.float().mean() > 0.95
+    truth = true_cells(Hab)
+    # the block median depth is the depth at the block centre up to the plane's tilt across 8 px
+    assert (coords - truth).norm(dim=-1)[ok].max() < 0.01
+    ga, gb = a[0], b[0]
+    inside = (truth[..., 0] > 1) & (truth[..., 0] < W // 8 - 2) & (truth[..., 1] > 1) & (truth[..., 1] < H // 8 - 2)
+    assert patch_residual(ga, gb, truth)[inside].mean() < 0.3 * patch_residual(ga, gb, truth + 0.25)[inside].mean()

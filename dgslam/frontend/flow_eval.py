@@ -54,6 +54,26 @@ def cell_ground_truth(
     return coords.float(), ok
 
 
+def patch_residual(gray_i: Tensor, gray_j: Tensor, target: Tensor) -> Tensor:
+    """Zero-mean L1 residual [h, w] between each 8 x 8 block of gray_i [H, W] and the 8 x 8 patch of
+    gray_j around the cell's target [h, w, 2] (1/8-grid coords; the patch translated, bilinear)."""
+    H, W = gray_i.shape
+    h, w = target.shape[:2]
+    d = torch.arange(8, dtype=torch.float32) - 3.5
+    dy, dx = torch.meshgrid(d, d, indexing="ij")
+    cx = 8 * target[..., 0] + 3.5
+    cy = 8 * target[..., 1] + 3.5
+    px = cx[..., None] + dx.reshape(-1)  # [h, w, 64]
+    py = cy[..., None] + dy.reshape(-1)
+    grid = torch.stack([(px + 0.5) * 2 / W - 1, (py + 0.5) * 2 / H - 1], -1).reshape(1, h, w * 64, 2)
+    pj = torch.nn.functional.grid_sample(gray_j[None, None], grid, align_corners=False, padding_mode="border")
+    pj = pj.reshape(h, w, 64)
+    pi = gray_i[: h * 8, : w * 8].reshape(h, 8, w, 8).permute(0, 2, 1, 3).reshape(h, w, 64)
+    pi = pi - pi.mean(-1, keepdim=True)
+    pj = pj - pj.mean(-1, keepdim=True)
+    return (pi - pj).abs().mean(-1)
+
+
 @dataclass
 class FlowAccuracy:
     """Summary over the evaluated cells (EPE in working-res pixels)."""
@@ -68,6 +88,8 @@ class FlowAccuracy:
     epe_untrusted_median: float  # median EPE of the cells with weight <= 0.5 (nan if none)
     epe_weighted: float  # weight-weighted mean EPE over all cells
     init_epe_median: float  # median EPE of the induced coords the operator started from
+    photo_flow: float  # mean zero-mean 8x8 patch residual (grey levels, 0..255) at the operator's trusted targets
+    photo_gt: float  # the same at the ground-truth correspondences of those cells (lower = the better correspondence)
     seconds_per_pair: float  # wall time per pair (both directions), excluding add_frame
 
 
@@ -77,7 +99,7 @@ def evaluate_pairs(op, frames: list, poses_c2w: np.ndarray, intr: Intrinsics, pa
     poses_c2w [N, 4, 4] ground truth of the frames (evaluation only); intr their intrinsics.
     Each pair is asked as the two edges (i->j, j->i) of one update call on a fresh cache.
     """
-    errs, werrs, wts, trusted, init_errs = [], [], [], [], []
+    errs, wts, trusted, init_errs, ph_flow, ph_gt = [], [], [], [], [], []
     seconds = 0.0
     for i, j in pairs:
         for k in (i, j):
@@ -100,8 +122,12 @@ def evaluate_pairs(op, frames: list, poses_c2w: np.ndarray, intr: Intrinsics, pa
         t0 = time.perf_counter()
         rev = op.update(torch.tensor([i, j]), torch.tensor([j, i]), coords, valid)
         seconds += time.perf_counter() - t0
-        for e in range(2):
+        grays = {k: torch.from_numpy(frames[k].rgb).float() @ torch.tensor([0.299, 0.587, 0.114]) * 255.0 for k in (i, j)}
+        for e, (a, b) in enumerate(((i, j), (j, i))):
             ok = oks[e]
+            tr = ok & (rev.weight[e].min(-1).values > 0.5)
+            ph_flow.append(patch_residual(grays[a], grays[b], rev.target[e])[tr])
+            ph_gt.append(patch_residual(grays[a], grays[b], gts[e])[tr])
             err = 8.0 * (rev.target[e] - gts[e]).norm(dim=-1)[ok]
             wgt = rev.weight[e].min(-1).values[ok]
             errs.append(err)
@@ -126,5 +152,7 @@ def evaluate_pairs(op, frames: list, poses_c2w: np.ndarray, intr: Intrinsics, pa
         epe_untrusted_median=float(eu.median()) if eu.numel() else nan,
         epe_weighted=float((wgt * err).sum() / wgt.sum().clamp_min(1e-9)),
         init_epe_median=float(torch.cat(init_errs).median()),
+        photo_flow=float(torch.cat(ph_flow).mean()) if et.numel() else nan,
+        photo_gt=float(torch.cat(ph_gt).mean()) if et.numel() else nan,
         seconds_per_pair=seconds / max(1, len(pairs)),
     )
