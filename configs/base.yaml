@@ -38,6 +38,9 @@ masks:  # motion masks (dgslam.masks), paper 3.2
   combine: any  # window logic: dynamic if any / all / more than half of the voting keyframes say so (any = paper eq. 6, intersection of static masks)
   sampling: nearest  # how D_j is read at the warped pixel; bilinear uses only valid neighbours
   search_radius: 1  # pixels; D_j is read at every offset within this radius and the smallest |residual| is kept (0 = the warped pixel only)
+  segment_fill: true  # grow the warp mask over depth-continuous segments it mostly covers (our addition, dgslam/masks/segments.py); false = the paper's mask
+  segment_jump: 0.03  # dimensionless; neighbours whose depths differ by more than this fraction belong to different segments
+  segment_fraction: 0.3  # dimensionless in (0, 1]; a segment is filled when this fraction of its voted pixels is marked
   dilation: 0  # pixels; radius of the square dilation of the fused mask (full resolution)
   ba_reduce: mean  # 1/8-resolution static weight of a cell: fraction of static pixels (mean) or 1 only if all are static (min)
   semantic:  # the semantic prior M_sg

@@ -68,12 +68,13 @@ def main() -> int:
     ap.add_argument("--cache-dir", default="~/.cache/dgslam", help="synthetic sequence cache")
     ap.add_argument("--seq", action="append", default=[], type=Path, help="also score this TUM-layout folder (needs dynamic_mask/)")
     ap.add_argument("--device", default="cpu", help="cpu | cuda | auto")
+    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (1 is fastest on a busy 2-core machine)")
     ap.add_argument("--compare-prior", action="store_true",
                     help="also print IoU of the configured semantic provider against the generator's semantic_mask/ (people)")
     ap.add_argument("overrides", nargs="*", metavar="section.key=value", help="config overrides, e.g. masks.residual=relative")
     args = ap.parse_intermixed_args()
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(args.threads)
     cfg = load_slam_config(None, args.overrides)
     if cfg.masks.semantic.provider == "none" and not any(o.startswith("masks.semantic.provider") for o in args.overrides):
         cfg.masks.semantic.provider = "synthetic"  # the generator's person prior, unless asked otherwise

@@ -1,6 +1,8 @@
 """Depth-warp masks, window logic, fusion and the 1/8-resolution weights (dgslam.masks), on hand-made depth maps."""
 import math
 
+import numpy as np
+
 import pytest
 import torch
 
@@ -120,7 +122,7 @@ def test_pixels_warped_out_of_view_carry_no_vote():
     uv_u = (torch.arange(INTR.width, dtype=DT) - INTR.cx) / INTR.fx  # x/z in camera i
     # a wall pixel (z=3) at camera-i x = 3*uv lands at u_j = fx*(3*uv - 2)/3 + cx
     u_j = INTR.fx * (3.0 * uv_u - 2.0) / 3.0 + INTR.cx
-    outside_cols = torch.round(u_j) < 0
+    outside_cols = torch.floor(u_j + 0.5) < 0  # nearest rounding is half up
     wall_only = render(Ti, [box]) == 0
     assert (res.votes[:, outside_cols][wall_only[:, outside_cols]] == 0).all()
     assert (res.votes[:, ~outside_cols][wall_only[:, ~outside_cols]] == 1).all()
@@ -301,3 +303,34 @@ def test_generator_rejects_bad_shapes():
         gen.keyframe_mask(torch.ones(10, 10), pose(), [])
     with pytest.raises(ValueError, match="semantic_i"):
         gen.keyframe_mask(D, pose(), [], torch.zeros(4, 4, dtype=torch.bool))
+
+
+def test_segment_fill_completes_a_free_object_and_does_not_leak():
+    from dgslam.masks.segments import depth_segments, fill_segments
+
+    D = render(pose(), [WALL, (1.5, -0.4, 0.2, -0.3, 0.3)]).numpy()
+    obj = (D > 0) & (D < 2.0)
+    labels, n = depth_segments(D, 0.03)
+    assert n == 2 and len(np.unique(labels[obj])) == 1 and labels[obj][0] != labels[~obj][0]
+    seed = obj.copy()
+    seed[:, :30] = False  # the warp saw only the right part of the object
+    voted = np.ones_like(obj)
+    filled = fill_segments(seed, voted, D, 0.03, 0.3)
+    assert np.array_equal(filled, obj)
+    assert np.array_equal(fill_segments(seed, voted, D, 0.03, 0.99), seed)  # below the fraction: unchanged
+    # a few false alarms on the wall do not flood the wall
+    noise = np.zeros_like(obj)
+    noise[2, 2] = noise[40, 60] = True
+    assert np.array_equal(fill_segments(noise, voted, D, 0.03, 0.3), noise)
+    # an object touching a big static surface with continuous depth merges with it: no leak
+    ramp = np.tile(np.linspace(2.0, 2.5, 64), (48, 1))  # one continuous surface
+    part = np.zeros_like(obj)
+    part[10:20, 10:20] = True
+    assert np.array_equal(fill_segments(part, voted, ramp, 0.03, 0.3), part)
+    # invalid depth splits segments and is never filled
+    D2 = D.copy()
+    D2[:, 31] = 0
+    out = fill_segments(seed & (D2 > 0), voted, D2, 0.03, 0.3)
+    right = obj & (np.arange(64) > 31)[None]
+    assert not out[:, 31].any() and out[right].all()
+    assert np.array_equal(out[obj & ~right], (seed & (D2 > 0))[obj & ~right])  # the left part is cut off: only its seed

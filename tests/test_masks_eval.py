@@ -68,14 +68,18 @@ def test_evaluate_sequence_moving_box(tmp_path):
     write_sequence(tmp_path / "seq")
     seq = TUMSequence(tmp_path / "seq")
     assert seq.intrinsics == INTR
-    cfg = MasksConfig(window=3, e_th=0.6)
     prov = make_semantic_provider(SemanticConfig(provider="synthetic"), tmp_path / "seq")
+    plain = evaluate_sequence(seq, seq.ground_truth.poses, MasksConfig(window=3, segment_fill=False), prov, 2, progress=False)
+    w = plain.counts["warp"].metrics()
+    # keyframe 2 sees only keyframe 0, where a quarter of the box overlaps itself: that part is missed ...
+    assert w["precision"] > 0.95 and 0.8 < w["recall"] < 0.95
+    cfg = MasksConfig(window=3, e_th=0.6)
     score = evaluate_sequence(seq, seq.ground_truth.poses, cfg, prov, kf_stride=2, grid_frames=(4,), progress=False)
     w, s, f = (score.counts[k].metrics() for k in ("warp", "semantic", "fused"))
     assert f["frames"] == 3  # keyframes 2, 4, 6 (0 has no window)
     assert s["precision"] == 1.0 and 0.3 < s["recall"] < 0.7  # the prior finds the lower half only
-    # keyframe 2 sees only keyframe 0, where a quarter of the box overlaps itself: that part is missed
-    assert w["precision"] > 0.95 and 0.8 < w["recall"] < 1.0
+    # ... and the segment fill completes it: the box is one depth segment, mostly marked
+    assert w["precision"] > 0.95 and w["recall"] > 0.99
     assert f["recall"] >= max(w["recall"], s["recall"]) and f["iou"] >= max(w["iou"], s["iou"])
     assert len(score.samples) == 1
     img = mask_grid(score.samples)

@@ -28,6 +28,9 @@ class MasksConfig:
     combine: Literal["any", "all", "majority"] = "any"  # window logic: dynamic if any / all / more than half of the voting keyframes say so (any = paper eq. 6, intersection of static masks)
     sampling: Literal["nearest", "bilinear"] = "nearest"  # how D_j is read at the warped pixel; bilinear uses only valid neighbours
     search_radius: int = 1  # pixels; D_j is read at every offset within this radius and the smallest |residual| is kept (0 = the warped pixel only)
+    segment_fill: bool = True  # grow the warp mask over depth-continuous segments it mostly covers (our addition, dgslam/masks/segments.py); false = the paper's mask
+    segment_jump: float = 0.03  # dimensionless; neighbours whose depths differ by more than this fraction belong to different segments
+    segment_fraction: float = 0.3  # dimensionless in (0, 1]; a segment is filled when this fraction of its voted pixels is marked
     dilation: int = 0  # pixels; radius of the square dilation of the fused mask (full resolution)
     ba_reduce: Literal["mean", "min"] = "mean"  # 1/8-resolution static weight of a cell: fraction of static pixels (mean) or 1 only if all are static (min)
     semantic: SemanticConfig = field(default_factory=SemanticConfig)  # the semantic prior M_sg

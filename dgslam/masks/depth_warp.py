@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import torch
+import torch.nn.functional as F
 
 from dgslam.geometry import se3
 from dgslam.geometry.camera import Intrinsics, backproject, project
@@ -94,22 +95,13 @@ def warp_pixels(depth_i: Tensor, T_ji: Tensor, intr: Intrinsics) -> tuple[Tensor
     return uv.reshape(-1, H, W, 2), z.reshape(-1, H, W)
 
 
-def _sample(depth_j: Tensor, u: Tensor, v: Tensor, sampling: Sampling) -> tuple[Tensor, Tensor]:
-    """Read ``depth_j [N, H, W]`` at continuous pixels ``u, v [N, H, W]``.
+def _sample_bilinear(depth_j: Tensor, u: Tensor, v: Tensor) -> tuple[Tensor, Tensor]:
+    """Bilinear read of ``depth_j [N, H, W]`` at ``u, v [N, H, W]`` over the valid of the four neighbours.
 
-    Returns (depth ``[N, H, W]``, ok ``[N, H, W]`` bool: inside the image and valid depth read).
+    Returns (depth ``[N, H, W]``, ok ``[N, H, W]`` bool: inside the image and a valid neighbour read).
     """
     N, H, W = depth_j.shape
     flat = depth_j.reshape(N, H * W)
-    if sampling == "nearest":
-        ui, vi = torch.round(u), torch.round(v)
-        inside = (ui >= 0) & (ui <= W - 1) & (vi >= 0) & (vi <= H - 1)
-        idx = (vi.clamp(0, H - 1) * W + ui.clamp(0, W - 1)).long().reshape(N, -1)
-        d = torch.gather(flat, 1, idx).reshape(N, H, W)
-        ok = inside & (d > 0)
-        return torch.where(ok, d, torch.zeros_like(d)), ok
-    if sampling != "bilinear":
-        raise ValueError(f"masks.sampling = {sampling!r}: expected 'nearest' or 'bilinear'")
     inside = (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
     u0, v0 = torch.floor(u), torch.floor(v)
     acc = torch.zeros_like(u)
@@ -127,6 +119,31 @@ def _sample(depth_j: Tensor, u: Tensor, v: Tensor, sampling: Sampling) -> tuple[
     ok = inside & (wsum > 1e-6)
     d = torch.where(ok, acc / wsum.clamp_min(1e-6), torch.zeros_like(acc))
     return d, ok
+
+
+def _nearest_search(depths_j: Tensor, u: Tensor, v: Tensor, z: Tensor, base: Tensor, radius: int) -> tuple[Tensor, Tensor]:
+    """Nearest read of ``depths_j [N, H, W]`` at ``(u, v) [N, H, W]`` and its integer neighbours within ``radius``.
+
+    The warped pixel is rounded half up, ``floor(u + 0.5)``, and must lie inside j. Among the valid
+    neighbours the residual ``D_j - z`` of smallest magnitude is kept (first in row-major offset
+    order on ties). Returns (residual ``[N, H, W]``, voted ``[N, H, W]`` bool).
+    """
+    N, H, W = depths_j.shape
+    ui, vi = torch.floor(u + 0.5).long(), torch.floor(v + 0.5).long()
+    ok0 = base & (ui >= 0) & (ui <= W - 1) & (vi >= 0) & (vi <= H - 1)
+    Wp = W + 2 * radius
+    flat = F.pad(depths_j, (radius, radius, radius, radius)).reshape(N, -1)  # 0 = invalid outside the image
+    centre = ((vi.clamp(0, H - 1) + radius) * Wp + ui.clamp(0, W - 1) + radius).reshape(N, -1)
+    best = torch.zeros_like(z)
+    best_abs = torch.full_like(z, float("inf"))
+    for dv in range(-radius, radius + 1):  # row-major offset order; strict < keeps the first on ties
+        for du in range(-radius, radius + 1):
+            d = torch.gather(flat, 1, centre + (dv * Wp + du)).reshape(N, H, W)
+            r = d - z
+            better = ok0 & (d > 0) & (r.abs() < best_abs)
+            best = torch.where(better, r, best)
+            best_abs = torch.where(better, r.abs(), best_abs)
+    return best, torch.isfinite(best_abs)
 
 
 def depth_residuals(
@@ -158,21 +175,24 @@ def depth_residuals(
     u, v = uv[..., 0], uv[..., 1]
     N, H, W = depths_j.shape
     base = (depth_i > 0)[None] & (z > 1e-6)
-    # the warped pixel itself must land inside j, else the pair has nothing to say
-    inside = (torch.round(u) >= 0) & (torch.round(u) <= W - 1) & (torch.round(v) >= 0) & (torch.round(v) <= H - 1)
-    if sampling == "bilinear":
-        inside = (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
-    best = torch.full_like(z, float("inf"))
-    voted = torch.zeros_like(base)
     r_ = int(search_radius)
-    for du in range(-r_, r_ + 1):
+    if sampling == "nearest":
+        best, voted = _nearest_search(depths_j, u, v, z, base, r_)
+    elif sampling == "bilinear":
+        # the warped point itself must land inside j, else the pair has nothing to say
+        inside = (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
+        best = torch.full_like(z, float("inf"))
+        voted = torch.zeros_like(base)
         for dv in range(-r_, r_ + 1):
-            d, ok = _sample(depths_j, u + du, v + dv, sampling)
-            r = d - z
-            ok = ok & base & inside
-            better = ok & (r.abs() < best.abs())
-            best = torch.where(better, r, best)
-            voted = voted | ok
+            for du in range(-r_, r_ + 1):
+                d, ok = _sample_bilinear(depths_j, u + du, v + dv)
+                r = d - z
+                ok = ok & base & inside
+                better = ok & (r.abs() < best.abs())
+                best = torch.where(better, r, best)
+                voted = voted | ok
+    else:
+        raise ValueError(f"masks.sampling = {sampling!r}: expected 'nearest' or 'bilinear'")
     res = torch.where(voted, best, torch.zeros_like(best))
     if residual == "relative":
         res = torch.where(voted, res / z.clamp_min(1e-6), res)
@@ -282,7 +302,7 @@ def depth_warp_mask_reference(
 
     def read(Dj, uf, vf):
         if sampling == "nearest":
-            ui, vi = round(uf), round(vf)  # half to even, as torch.round
+            ui, vi = math.floor(uf + 0.5), math.floor(vf + 0.5)  # half up
             if 0 <= ui < W and 0 <= vi < H and Dj[vi, ui] > 0:
                 return float(Dj[vi, ui])
             return None
@@ -313,14 +333,14 @@ def depth_warp_mask_reference(
                 uf = intr.fx * float(q[0]) / z + intr.cx
                 vf = intr.fy * float(q[1]) / z + intr.cy
                 if sampling == "nearest":
-                    ur, vr = round(uf), round(vf)
+                    ur, vr = math.floor(uf + 0.5), math.floor(vf + 0.5)
                     if not (0 <= ur <= W - 1 and 0 <= vr <= H - 1):
                         continue
                 elif not (0 <= uf <= W - 1 and 0 <= vf <= H - 1):
                     continue
                 best = None
-                for du in range(-search_radius, search_radius + 1):
-                    for dv in range(-search_radius, search_radius + 1):
+                for dv in range(-search_radius, search_radius + 1):
+                    for du in range(-search_radius, search_radius + 1):
                         dj = read(Dj, uf + du, vf + dv)
                         if dj is None:
                             continue

@@ -19,6 +19,7 @@ from dgslam.geometry.camera import Intrinsics
 from dgslam.masks.config import MasksConfig
 from dgslam.masks.depth_warp import depth_warp_mask
 from dgslam.masks.fusion import fuse_masks, static_weight_at
+from dgslam.masks.segments import fill_segments
 
 Tensor = torch.Tensor
 
@@ -28,7 +29,8 @@ class MaskResult:
     """Masks of one keyframe, each ``[H, W]`` bool with True = dynamic.
 
     Attributes:
-        warp: depth-warp mask combined over the window (all False without a window or with
+        warp: depth-warp mask combined over the window, then grown over the depth segments it
+            mostly covers when ``masks.segment_fill`` (all False without a window or with
             ``use_depth_warp: false``).
         semantic: the semantic prior as used (all False when absent or ``use_semantic: false``).
         fused: ``warp | semantic``, dilated by ``masks.dilation`` (paper eq. 6).
@@ -93,7 +95,12 @@ class MotionMaskGenerator:
             e_th=self.threshold, residual=self.cfg.residual, foreground_only=self.cfg.foreground_only,
             combine=self.cfg.combine, sampling=self.cfg.sampling, search_radius=self.cfg.search_radius,
         )
-        return res.dynamic, res.votes
+        dyn = res.dynamic
+        if self.cfg.segment_fill:
+            filled = fill_segments(dyn.cpu().numpy(), (res.votes > 0).cpu().numpy(), d_i.cpu().numpy(),
+                                   self.cfg.segment_jump, self.cfg.segment_fraction)
+            dyn = torch.from_numpy(filled).to(self.device)
+        return dyn, res.votes
 
     def keyframe_mask(self, depth_i, pose_i, window: Sequence[tuple], semantic_i=None) -> MaskResult:
         """Motion mask of keyframe i (paper eq. 6).
