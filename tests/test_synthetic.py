@@ -474,3 +474,18 @@ def test_people_walk_swing_limbs_sit_and_stand():
     yaw = np.arctan2(p.parts(seated_t)[0].pose[1, 0], p.parts(seated_t)[0].pose[0, 0])
     assert np.degrees(yaw) == pytest.approx(90.0, abs=5)
     assert p.chair() is not None
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [("camera.center=[1,2]", "camera.center"), ("sensor.depth_min=7.0", "sensor.depth_min"), ("sensor.fps=0", "sensor.fps")],
+)
+def test_bad_preset_values_name_the_key(override, key):
+    with pytest.raises(ConfigError) as e:
+        load_preset("walking_xyz", [override])
+    assert key in str(e.value) and "walking_xyz.yaml" in str(e.value)
+
+
+def test_preset_relative_path_from_elsewhere(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert load_preset("configs/synthetic/balloon.yaml").name == "balloon"

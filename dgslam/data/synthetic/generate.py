@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +25,7 @@ import cv2
 import numpy as np
 import torch
 
-from dgslam.config import load_typed, to_dict
+from dgslam.config import ConfigError, load_typed, to_dict
 from dgslam.data.synthetic.actors import KIND_BALLOON, KIND_BOX, KIND_NAMES, KIND_PERSON, Balloon, MovingBox, Person
 from dgslam.data.synthetic.config import SyntheticPreset
 from dgslam.data.synthetic.materials import MaterialTable
@@ -38,7 +39,7 @@ from dgslam.geometry.camera import Intrinsics
 from dgslam.geometry.se3 import rotmat_to_quat
 from dgslam.utils.io import write_bytes_atomic, write_json_atomic, write_text_atomic
 
-GENERATOR_VERSION = "1.0"
+GENERATOR_VERSION = "1.0"  # bump whenever the files written for a given preset + seed change (it keys the cache)
 PRESET_DIR = Path(__file__).resolve().parents[3] / "configs" / "synthetic"
 TUM_FR3 = Intrinsics(fx=535.4, fy=539.2, cx=320.1, cy=247.6, width=640, height=480)
 
@@ -47,9 +48,15 @@ _RNG_CAMERA, _RNG_ACTORS, _RNG_POINTS, _RNG_SENSOR = 1, 2, 3, 4
 
 
 def preset_path(preset: str | os.PathLike) -> Path:
-    """A preset name ("walking_xyz") or a YAML path -> the YAML path."""
+    """A preset name ("walking_xyz") or a YAML path -> the YAML path.
+
+    A relative path that does not exist from the working directory is tried from the repository
+    root, so ``configs/synthetic/walking_xyz.yaml`` works from anywhere.
+    """
     p = Path(preset).expanduser()
     if p.suffix in (".yaml", ".yml") or p.is_file():
+        if not p.is_file() and not p.is_absolute() and (PRESET_DIR.parents[1] / p).is_file():
+            return PRESET_DIR.parents[1] / p
         return p
     cand = PRESET_DIR / f"{preset}.yaml"
     if not cand.is_file():
@@ -64,9 +71,70 @@ def load_preset(preset: str | os.PathLike, overrides=()) -> SyntheticPreset:
     cfg = load_typed(SyntheticPreset, path, list(overrides))
     if not cfg.name:
         cfg.name = path.stem
-    if cfg.num_frames < 1:
-        raise ValueError(f"{path}: num_frames must be >= 1, got {cfg.num_frames}")
+    validate_preset(cfg, str(path))
     return cfg
+
+
+def validate_preset(cfg: SyntheticPreset, source: str = "<preset>") -> None:
+    """Check values the types cannot: list lengths, signs, ranges.
+
+    Raises:
+        ConfigError: naming the key, the value and ``source``.
+    """
+
+    def bad(key, value, want):
+        raise ConfigError(f"{source}: key '{key}' = {value!r}: expected {want}")
+
+    def vec3(key, v):
+        if len(v) != 3:
+            bad(key, v, "a list of 3 numbers")
+
+    def positive(key, v, strict=True):
+        if v < 0 or (strict and v == 0):
+            bad(key, v, "a number > 0" if strict else "a number >= 0")
+
+    positive("num_frames", cfg.num_frames)
+    positive("static_points_spacing", cfg.static_points_spacing)
+    s = cfg.sensor
+    for k in ("width", "height", "fps", "depth_scale", "depth_max"):
+        positive(f"sensor.{k}", getattr(s, k))
+    for k in ("depth_min", "depth_sigma_base", "depth_sigma_quad", "edge_threshold", "edge_dropout_width", "color_noise"):
+        positive(f"sensor.{k}", getattr(s, k), strict=False)
+    if s.depth_min >= s.depth_max:
+        bad("sensor.depth_min", s.depth_min, f"less than sensor.depth_max = {s.depth_max}")
+    for k in ("edge_dropout_prob", "random_dropout_prob"):
+        if not 0 <= getattr(s, k) <= 1:
+            bad(f"sensor.{k}", getattr(s, k), "a probability in [0, 1]")
+    if not 0 <= cfg.prior.missed_frame_prob <= 1:
+        bad("prior.missed_frame_prob", cfg.prior.missed_frame_prob, "a probability in [0, 1]")
+    c = cfg.camera
+    for k in ("center", "look_at", "trans_amplitude", "rot_amplitude"):
+        vec3(f"camera.{k}", getattr(c, k))
+    for k in ("trans_speed", "rot_speed", "speed_variation"):
+        positive(f"camera.{k}", getattr(c, k), strict=False)
+    positive("camera.components", c.components)
+    vec3("room.size", cfg.room.size)
+    positive("room.texture_scale", cfg.room.texture_scale)
+
+    def waypoints(key, wps):
+        if not wps or any(len(w) != 2 for w in wps):
+            bad(key, wps, "a non-empty list of [x, y] pairs (metres)")
+
+    for i, p in enumerate(cfg.people):
+        waypoints(f"people[{i}].waypoints", p.waypoints)
+        positive(f"people[{i}].speed", p.speed, strict=False)
+        positive(f"people[{i}].height", p.height)
+        if p.sit_at >= len(p.waypoints):
+            bad(f"people[{i}].sit_at", p.sit_at, f"-1 or a waypoint index < {len(p.waypoints)}")
+    for i, b in enumerate(cfg.balloons):
+        vec3(f"balloons[{i}].center", b.center)
+        vec3(f"balloons[{i}].amplitude", b.amplitude)
+        positive(f"balloons[{i}].radius", b.radius)
+        positive(f"balloons[{i}].speed", b.speed, strict=False)
+    for i, b in enumerate(cfg.boxes):
+        waypoints(f"boxes[{i}].waypoints", b.waypoints)
+        vec3(f"boxes[{i}].size", b.size)
+        positive(f"boxes[{i}].speed", b.speed, strict=False)
 
 
 def intrinsics_of(cfg: SyntheticPreset) -> Intrinsics:
@@ -190,22 +258,27 @@ def write_sequence(cfg: SyntheticPreset, out: Path, progress: bool = True, timin
     coverage = {name: [] for k, name in KIND_NAMES.items() if k > 0}
     coverage["dynamic"] = []
     coverage["valid_depth"] = []
-    for i in tqdm(range(cfg.num_frames), desc=f"synthetic {cfg.name}", unit="frame", disable=not progress):
-        f = frame_images(world, i)
-        ts = _ts(world.times[i])
-        _png(out / "rgb" / f"{ts}.png", f.rgb)
-        _png(out / "depth" / f"{ts}.png", f.depth)
-        _png(out / "dynamic_mask" / f"{ts}.png", f.dynamic)
-        _png(out / "semantic_mask" / f"{ts}.png", f.semantic)
-        rgb_lines.append(f"{ts} rgb/{ts}.png")
-        depth_lines.append(f"{ts} depth/{ts}.png")
-        t, q = world.poses[i, :3, 3], quats[i]
-        gt_lines.append(ts + " " + " ".join(f"{x:.9f}" for x in (*t, *q)))
-        for k, name in KIND_NAMES.items():
-            if k > 0:
-                coverage[name].append(round(float((f.kind == k).mean()), 5))
-        coverage["dynamic"].append(round(float((f.dynamic > 0).mean()), 5))
-        coverage["valid_depth"].append(round(float((f.depth > 0).mean()), 5))
+    # PNG encoding and writing run in one background thread (OpenCV releases the GIL), overlapping the next render
+    with ThreadPoolExecutor(1) as writer:
+        pending = []
+        for i in tqdm(range(cfg.num_frames), desc=f"synthetic {cfg.name}", unit="frame", disable=not progress):
+            f = frame_images(world, i)
+            ts = _ts(world.times[i])
+            for sub, img in (("rgb", f.rgb), ("depth", f.depth), ("dynamic_mask", f.dynamic), ("semantic_mask", f.semantic)):
+                pending.append(writer.submit(_png, out / sub / f"{ts}.png", img))
+            rgb_lines.append(f"{ts} rgb/{ts}.png")
+            depth_lines.append(f"{ts} depth/{ts}.png")
+            t, q = world.poses[i, :3, 3], quats[i]
+            gt_lines.append(ts + " " + " ".join(f"{x:.9f}" for x in (*t, *q)))
+            for k, name in KIND_NAMES.items():
+                if k > 0:
+                    coverage[name].append(round(float((f.kind == k).mean()), 5))
+            coverage["dynamic"].append(round(float((f.dynamic > 0).mean()), 5))
+            coverage["valid_depth"].append(round(float((f.depth > 0).mean()), 5))
+            while len(pending) > 16:  # bound the queue (memory); re-raises a writer error
+                pending.pop(0).result()
+        for fut in pending:
+            fut.result()
     if timings is not None:
         timings.update(setup_wall=wall1 - wall0, setup_cpu=cpu1 - cpu0, frames_wall=time.perf_counter() - wall1, frames_cpu=time.process_time() - cpu1)
     write_text_atomic(out / "rgb.txt", "\n".join(rgb_lines) + "\n")

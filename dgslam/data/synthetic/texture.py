@@ -6,6 +6,7 @@ consistency), while the noise gives high-frequency, non-repeating detail everywh
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,11 +43,12 @@ class Materials:
 class SolidTexture:
     """Value-noise solid texture with a seeded lattice, per-octave rotations and offsets."""
 
-    def __init__(self, seed: int, scale: float = 1.0):
+    def __init__(self, seed: int, scale: float = 1.0, threads: int = 2):
         rng = np.random.default_rng([seed, 7919])
         self.lattice = rng.random((LATTICE, LATTICE, LATTICE), dtype=np.float32).ravel()
         self.scale = scale
         self._pad = None  # lazily built padded lattice
+        self.threads = threads  # worker threads for the octaves (results do not depend on it)
         self.rot = []
         self.off = []
         for _ in OCTAVE_FREQS:
@@ -99,11 +101,12 @@ class SolidTexture:
         P = LATTICE + 1
         Lp = self._padded()
         corner = [dx + dy * P + dz * P * P for dz in (0, 1) for dy in (0, 1) for dx in (0, 1)]
-        for k in range(len(OCTAVE_FREQS)):
+
+        def one(k: int) -> None:
             q = self.lattice_coords(k, p, freq)
             if reference:
                 out[k] = self.value_noise(q)
-                continue
+                return
             fl = np.floor(q)
             f = q - fl
             f = f * f * (3 - 2 * f)
@@ -118,6 +121,14 @@ class SolidTexture:
             y0 = x00 + (x10 - x00) * fy
             y1 = x01 + (x11 - x01) * fy
             out[k] = y0 + (y1 - y0) * fz
+
+        if self.threads > 1 and len(p) > 20_000:
+            # numpy releases the GIL in these large element-wise ops; each octave writes its own row
+            with ThreadPoolExecutor(self.threads) as ex:
+                list(ex.map(one, range(len(OCTAVE_FREQS))))
+        else:
+            for k in range(len(OCTAVE_FREQS)):
+                one(k)
         return out
 
     def _padded(self) -> np.ndarray:
