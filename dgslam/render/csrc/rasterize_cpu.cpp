@@ -71,9 +71,28 @@ inline v16f exp_nonpos(v16f x) {
   return y * (v16f)bits;
 }
 
-struct Gauss {  // per-Gaussian data packed for the inner loops
-  float mx, my, a, b, c, o, r, cr, cg, cb, z, pad;
+struct Gauss {  // per-Gaussian data packed for the inner loops (64 bytes)
+  float mx, my, a, b, c, o, r, cr, cg, cb, z;
+  // Row culling (a conservative pre-test; the per-pixel test stays the authority): alpha >= 1/255 needs
+  // a dx^2 + 2 b dx dy + c dy^2 <= 2 ln(255 o) =: thr; per row that is an interval in dx.
+  float thr;     // 2 ln(max(255 o, 1)) plus a safety margin
+  float negdet;  // b^2 - a c (< 0 for a valid conic)
+  float inv_a;   // 1 / a
+  int32_t cull;  // 1 when the interval test applies (a > 0, finite values)
+  float pad;
 };
+
+constexpr float ROW_CULL_MARGIN = 0.05f;  // slack on thr (power units) and on the interval ends (pixels)
+
+// Whether some pixel of tile columns [x_lo, x_hi] in the row at offset dy could pass the alpha cut-off.
+inline bool row_may_hit(const Gauss& g, float dy, float x_lo, float x_hi) {
+  if (!g.cull) return true;
+  const float disc = dy * dy * g.negdet + g.a * g.thr;  // (a dx + b dy)^2 <= disc
+  if (disc < 0.0f) return false;
+  const float half = std::sqrt(disc) * g.inv_a + ROW_CULL_MARGIN;
+  const float centre = g.mx - g.b * dy * g.inv_a;
+  return centre + half >= x_lo && centre - half <= x_hi;
+}
 
 struct Binning {
   std::vector<int32_t> offsets;  // [n_tiles + 1]
@@ -143,9 +162,26 @@ std::vector<Gauss> pack(const float* means, const float* conics, const float* co
                         const float* depths, const int32_t* radii, int64_t N) {
   std::vector<Gauss> g(N);
   for (int64_t i = 0; i < N; ++i) {
-    g[i] = Gauss{means[2 * i],      means[2 * i + 1],  conics[3 * i],     conics[3 * i + 1],
-                 conics[3 * i + 2], opac[i],           static_cast<float>(radii[i]), colors[3 * i],
-                 colors[3 * i + 1], colors[3 * i + 2], depths[i],         0.0f};
+    Gauss& q = g[i];
+    q.mx = means[2 * i];
+    q.my = means[2 * i + 1];
+    q.a = conics[3 * i];
+    q.b = conics[3 * i + 1];
+    q.c = conics[3 * i + 2];
+    q.o = opac[i];
+    q.r = static_cast<float>(radii[i]);
+    q.cr = colors[3 * i];
+    q.cg = colors[3 * i + 1];
+    q.cb = colors[3 * i + 2];
+    q.z = depths[i];
+    const double a = q.a, b = q.b, c = q.c;
+    const double thr = 2.0 * std::log(std::max(255.0 * static_cast<double>(q.o), 1.0));
+    q.thr = static_cast<float>(thr * (1.0 + 1e-3) + ROW_CULL_MARGIN);
+    q.negdet = static_cast<float>(b * b - a * c);
+    q.inv_a = a > 0.0 ? static_cast<float>(1.0 / a) : 0.0f;
+    q.cull = (a > 0.0 && std::isfinite(q.thr) && std::isfinite(q.negdet) && std::isfinite(q.inv_a) &&
+              std::isfinite(q.mx) && std::isfinite(q.b)) ? 1 : 0;
+    q.pad = 0.0f;
   }
   return g;
 }
@@ -208,7 +244,7 @@ std::vector<torch::Tensor> forward(torch::Tensor means, torch::Tensor conics, to
     // Per-pixel state, one 16-lane vector per tile row.
     v16f T[TILE], C0[TILE], C1[TILE], C2[TILE], D[TILE];
     v16i L[TILE], live[TILE];  // live: -1 while the pixel still composites (0 outside the image / terminated)
-    int row_live[TILE];
+    int row_live[TILE];  // 0 once every pixel of the row has terminated (refreshed every CHECK_EVERY Gaussians)
     v16f lane_x;
     v16i in_cols;
     for (int x = 0; x < TILE; ++x) {
@@ -220,23 +256,32 @@ std::vector<torch::Tensor> forward(torch::Tensor means, torch::Tensor conics, to
       C0[yy] = C1[yy] = C2[yy] = D[yy] = splat(0.0f);
       L[yy] = splati(0);
       live[yy] = yy < rows ? in_cols : splati(0);
-      row_live[yy] = yy < rows ? cols : 0;
+      row_live[yy] = yy < rows ? 1 : 0;
     }
-    int n_live = rows * cols;
-    const int k_end = offs[t + 1];
-    for (int k = offs[t]; k < k_end && n_live > 0; ++k) {
+    const float col_lo = static_cast<float>(tx0), col_hi = static_cast<float>(tx0 + cols - 1);
+    const int k_beg = offs[t], k_end = offs[t + 1];
+    constexpr int CHECK_EVERY = 16;  // how often (in Gaussians) finished rows / tiles are detected
+    for (int k = k_beg; k < k_end; ++k) {
+      if ((k - k_beg) % CHECK_EVERY == 0 && k > k_beg) {
+        int n_rows = 0;
+        for (int yy = 0; yy < rows; ++yy) {
+          row_live[yy] = any(live[yy]) ? 1 : 0;
+          n_rows += row_live[yy];
+        }
+        if (n_rows == 0) break;
+      }
       const int gi = ids[k];
       const Gauss g = gs[gi];
       const Range& q = ranges[gi];
       const int y_lo = std::max(q.y0, ty0), y_hi = std::min(q.y1, ty0 + rows - 1);
-      const v16i slot = splati(k - offs[t] + 1);
+      const v16i slot = splati(k - k_beg + 1);
       const v16f dx = lane_x - g.mx;
       const v16f adx2 = g.a * dx * dx;
       const v16i in_x = (dx <= g.r) & (dx >= -g.r);
       for (int y = y_lo; y <= y_hi; ++y) {
         const int row = y - ty0;
         const float dy = static_cast<float>(y) - g.my;
-        if (std::fabs(dy) > g.r || row_live[row] == 0) continue;
+        if (row_live[row] == 0 || std::fabs(dy) > g.r || !row_may_hit(g, dy, col_lo, col_hi)) continue;
         const v16f power = -0.5f * (adx2 + g.c * dy * dy) - g.b * dx * dy;  // keep in sync with backward
         const v16f oe = g.o * exp_nonpos(power);
         const v16f alpha = sel(oe < ALPHA_MAX, oe, splat(ALPHA_MAX));
@@ -252,13 +297,7 @@ std::vector<torch::Tensor> forward(torch::Tensor means, torch::Tensor conics, to
         D[row] += w * g.z;
         T[row] = sel(comp, t_new, t_old);
         L[row] = seli(comp, slot, L[row]);
-        if (any(term)) {
-          live[row] &= ~term;
-          int n_term = 0;
-          for (int x = 0; x < TILE; ++x) n_term += term[x] != 0;
-          row_live[row] -= n_term;
-          n_live -= n_term;
-        }
+        live[row] &= ~term;
       }
     }
     for (int yy = 0; yy < rows; ++yy) {
@@ -361,6 +400,7 @@ std::vector<torch::Tensor> backward(torch::Tensor means, torch::Tensor conics, t
       GA[yy] = GA[yy] * TF[yy];
     }
     const int k0 = offs[t];
+    const float col_lo = static_cast<float>(tx0), col_hi = static_cast<float>(tx0 + cols - 1);
     // Records past the last contributor of every pixel are zero (written, not left uninitialised).
     for (int64_t k = k0 + kmax; k < offs[t + 1]; ++k)
       for (int j = 0; j < NG; ++j) recp[k * NG + j] = 0.0f;
@@ -378,7 +418,7 @@ std::vector<torch::Tensor> backward(torch::Tensor means, torch::Tensor conics, t
       for (int y = y_lo; y <= y_hi; ++y) {
         const int row = y - ty0;
         const float dy = static_cast<float>(y) - g.my;
-        if (std::fabs(dy) > g.r || row_lmax[row] < s) continue;
+        if (row_lmax[row] < s || std::fabs(dy) > g.r || !row_may_hit(g, dy, col_lo, col_hi)) continue;
         const v16f power = -0.5f * (adx2 + g.c * dy * dy) - g.b * dx * dy;  // keep in sync with forward
         const v16f e = exp_nonpos(power);
         const v16f oe = g.o * e;
