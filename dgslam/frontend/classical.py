@@ -365,11 +365,12 @@ class ClassicalUpdate:
         of another edge, from its confident targets), at most ``max_reflows`` times."""
         if not self.cfg.init_from_poses or cached["reflows"] >= self.cfg.max_reflows:
             return False
+        finite = torch.isfinite(coords).all(-1)
         if cached["start"] is not None:
-            sel = valid
             ref = cached["start"]
+            sel = valid & finite & torch.isfinite(ref).all(-1)
         else:
-            sel = (cached["weight"].min(-1).values > 0.5) & valid
+            sel = (cached["weight"].min(-1).values > 0.5) & valid & finite
             ref = cached["target"]
         if not bool(sel.any()):
             return False

@@ -114,6 +114,9 @@ class DroidUpdate:
         coords = coords.detach().float().to(self.device)
         ia, ja = ii.tolist(), jj.tolist()
         h, w = coords.shape[1:3]
+        grid = coords_grid(h, w, self.device)
+        # non-finite induced coords (a point behind a camera) would poison the GRU: use the cell itself
+        coords = torch.where(torch.isfinite(coords).all(-1, keepdim=True), coords, grid)
         for a in set(ia) | set(ja):
             fh, fw = self._frame(a)["fmap"].shape[-2:]
             if (fh, fw) != (h, w):
@@ -123,7 +126,6 @@ class DroidUpdate:
         hidden = torch.stack([st["hidden"] for st in states])
         inp = torch.stack([self._frames[a]["inp"] for a in ia])
         prev = torch.stack([st["target"] for st in states])
-        grid = coords_grid(h, w, self.device)
         motion = torch.cat([coords - grid, prev - coords], -1).permute(0, 3, 1, 2).clamp(-MOTION_CLAMP, MOTION_CLAMP)
         ii_d = ii.to(self.device).long()
         hidden, delta, weight, eta, upmask, uniq = self.net.update(hidden, inp, corr, motion, ii_d)
