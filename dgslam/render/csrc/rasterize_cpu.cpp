@@ -29,7 +29,8 @@ constexpr int TPIX = TILE * TILE;
 constexpr float ALPHA_MIN = 1.0f / 255.0f;
 constexpr float ALPHA_MAX = 0.99f;
 constexpr float T_MIN = 1e-4f;
-constexpr int NG = 10;  // gradient record per pair: mx, my, a, b, c, o, r, g, b, z
+constexpr int NG = 10;
+constexpr int PREFETCH = 4;  // Gaussians ahead in a tile list to prefetch  // gradient record per pair: mx, my, a, b, c, o, r, g, b, z
 
 // 16 lanes = one tile row. GCC/Clang vector extensions: the compiler maps them onto whatever SIMD the target has
 // (AVX-512: one register, AVX2: two, SSE: four), so the inner loops are vectorised by construction.
@@ -45,10 +46,13 @@ inline bool any(v16i m) {
   for (int i = 0; i < 16; ++i) r |= m[i];
   return r != 0;
 }
-inline float hsum(v16f v) {  // fixed lane order: deterministic
-  float s = 0.0f;
-  for (int i = 0; i < 16; ++i) s += v[i];
-  return s;
+typedef float v8f __attribute__((vector_size(32)));
+typedef float v4f __attribute__((vector_size(16)));
+inline float hsum(v16f v) {  // fixed pairwise tree: deterministic
+  const v8f a = __builtin_shufflevector(v, v, 0, 1, 2, 3, 4, 5, 6, 7) +
+                __builtin_shufflevector(v, v, 8, 9, 10, 11, 12, 13, 14, 15);
+  const v4f b = __builtin_shufflevector(a, a, 0, 1, 2, 3) + __builtin_shufflevector(a, a, 4, 5, 6, 7);
+  return (b[0] + b[2]) + (b[1] + b[3]);
 }
 
 // exp(x) for x <= 0 (Cody-Waite range reduction + Cephes degree-6 polynomial, ~1 ulp). Inputs below -87 are
@@ -271,6 +275,10 @@ std::vector<torch::Tensor> forward(torch::Tensor means, torch::Tensor conics, to
         if (n_rows == 0) break;
       }
       const int gi = ids[k];
+      if (k + PREFETCH < k_end) {
+        __builtin_prefetch(&gs[ids[k + PREFETCH]]);
+        __builtin_prefetch(&ranges[ids[k + PREFETCH]]);
+      }
       const Gauss g = gs[gi];
       const Range& q = ranges[gi];
       const int y_lo = std::max(q.y0, ty0), y_hi = std::min(q.y1, ty0 + rows - 1);
@@ -407,6 +415,10 @@ std::vector<torch::Tensor> backward(torch::Tensor means, torch::Tensor conics, t
     for (int s = kmax; s >= 1; --s) {  // s = slot + 1, back to front
       const int k = k0 + s - 1;
       const int gi = ids[k];
+      if (k - PREFETCH >= k0) {
+        __builtin_prefetch(&gs[ids[k - PREFETCH]]);
+        __builtin_prefetch(&ranges[ids[k - PREFETCH]]);
+      }
       const Gauss g = gs[gi];
       const Range& q = ranges[gi];
       const int y_lo = std::max(q.y0, ty0), y_hi = std::min(q.y1, ty0 + rows - 1);
@@ -462,15 +474,21 @@ std::vector<torch::Tensor> backward(torch::Tensor means, torch::Tensor conics, t
   auto go = torch::zeros({N}, fopt), gz = torch::zeros({N}, fopt);
   float* pm = gm.data_ptr<float>(); float* pq = gq.data_ptr<float>(); float* pc = gcol.data_ptr<float>();
   float* po = go.data_ptr<float>(); float* pz = gz.data_ptr<float>();
-  // Fixed-order reduction (tile-major pair order): deterministic regardless of thread scheduling.
-  for (int64_t k = 0; k < n_pairs; ++k) {
-    const int64_t i = ids[k];
-    const float* r = recp + k * NG;
-    pm[2 * i] += r[0]; pm[2 * i + 1] += r[1];
-    pq[3 * i] += r[2]; pq[3 * i + 1] += r[3]; pq[3 * i + 2] += r[4];
-    po[i] += r[5];
-    pc[3 * i] += r[6]; pc[3 * i + 1] += r[7]; pc[3 * i + 2] += r[8];
-    pz[i] += r[9];
+  // Fixed-order reduction (tile-major pair order): deterministic regardless of thread scheduling. Each thread
+  // owns the Gaussians i with i % n_threads == tid and scans all pairs, so no two threads write one Gaussian.
+#pragma omp parallel num_threads(at::get_num_threads())
+  {
+    const int n_thr = omp_get_num_threads(), tid = omp_get_thread_num();
+    for (int64_t k = 0; k < n_pairs; ++k) {
+      const int64_t i = ids[k];
+      if (i % n_thr != tid) continue;
+      const float* r = recp + k * NG;
+      pm[2 * i] += r[0]; pm[2 * i + 1] += r[1];
+      pq[3 * i] += r[2]; pq[3 * i + 1] += r[3]; pq[3 * i + 2] += r[4];
+      po[i] += r[5];
+      pc[3 * i] += r[6]; pc[3 * i + 1] += r[7]; pc[3 * i + 2] += r[8];
+      pz[i] += r[9];
+    }
   }
   return {gm, gq, gcol, go, gz};
 }
