@@ -33,6 +33,10 @@ def random_scene(n: int, width: int, height: int, seed: int, dtype=torch.float64
         log_s[2 * k : 2 * k + 2] = math.log(0.8)  # huge
         log_s[2 * k + 2 : 3 * k] = math.log(0.002)  # tiny
         op[3 * k : 4 * k] = 0.004 + 0.01 * rnd(k)  # nearly transparent (some below 1/255: culled)
+        # just outside the frustum but large enough to reach into the image: exercises the EWA clamp
+        side = torch.where(rnd(k) < 0.5, -1.0, 1.0).to(dtype)
+        pc[4 * k : 5 * k, 0] = side * (0.7 + 0.3 * rnd(k)) * width / cam.fx * pc[4 * k : 5 * k, 2]
+        log_s[4 * k : 5 * k] = math.log(0.15) + 0.3 * rndn(k, 3)
     # A random camera pose: T_wc with modest rotation, map means into the world.
     xi = torch.cat([rndn(3) * 0.3, rndn(3) * 0.2])
     T_wc = se3.se3_exp(xi)
