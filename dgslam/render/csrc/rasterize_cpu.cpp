@@ -83,7 +83,7 @@ struct Gauss {  // per-Gaussian data packed for the inner loops (64 bytes)
   float negdet;  // b^2 - a c (< 0 for a valid conic)
   float inv_a;   // 1 / a
   int32_t cull;  // 1 when the interval test applies (a > 0, finite values)
-  float pad;
+  float hx, hy;  // half-extents (pixels) of the bounding box of the 1/255 ellipse, capped at the radius r
 };
 
 constexpr float ROW_CULL_MARGIN = 0.05f;  // slack on thr (power units) and on the interval ends (pixels)
@@ -107,31 +107,31 @@ struct Range {
   int x0, x1, y0, y1;  // inclusive pixel bounds (conservative superset of the square), empty if x0 > x1
 };
 
-inline Range pixel_range(float mx, float my, int r, int W, int H) {
-  const float rf = static_cast<float>(r);
+// Conservative pixel bounds of a Gaussian: its square |dx|, |dy| <= r cut down to the bounding box of its alpha
+// >= 1/255 ellipse (with margin); the per-pixel tests in the tile loops stay the authority.
+inline Range pixel_range(const Gauss& g, int W, int H) {
   Range q;
-  // Same float expressions as the torch backend's binning: floor/ceil make it a superset of |u - mx| <= r.
-  q.x0 = static_cast<int>(std::max(std::floor(mx - rf), 0.0f));
-  q.x1 = static_cast<int>(std::min(std::ceil(mx + rf), static_cast<float>(W - 1)));
-  q.y0 = static_cast<int>(std::max(std::floor(my - rf), 0.0f));
-  q.y1 = static_cast<int>(std::min(std::ceil(my + rf), static_cast<float>(H - 1)));
+  q.x0 = static_cast<int>(std::max(std::floor(g.mx - g.hx), 0.0f));
+  q.x1 = static_cast<int>(std::min(std::ceil(g.mx + g.hx), static_cast<float>(W - 1)));
+  q.y0 = static_cast<int>(std::max(std::floor(g.my - g.hy), 0.0f));
+  q.y1 = static_cast<int>(std::min(std::ceil(g.my + g.hy), static_cast<float>(H - 1)));
   return q;
 }
 
-Binning bin(const float* means, const float* depths, const int32_t* radii, int64_t N, int W, int H, int tiles_x,
-            int tiles_y, std::vector<Range>& ranges) {
+Binning bin(const std::vector<Gauss>& G, const float* depths, const int32_t* radii, int64_t N, int W, int H,
+            int tiles_x, int tiles_y, std::vector<Range>& ranges) {
   const int n_tiles = tiles_x * tiles_y;
   ranges.assign(N, Range{1, 0, 1, 0});
   std::vector<int32_t> live;
   live.reserve(N);
   for (int64_t i = 0; i < N; ++i) {
-    const float mx = means[2 * i], my = means[2 * i + 1];
-    if (radii[i] <= 0 || !std::isfinite(mx) || !std::isfinite(my)) continue;
+    const Gauss& g = G[i];
+    if (radii[i] <= 0 || !std::isfinite(g.mx) || !std::isfinite(g.my)) continue;
     // Far off-screen means: skip before float->int conversions could overflow.
-    const float rf = static_cast<float>(radii[i]);
-    if (mx + rf < 0.0f || my + rf < 0.0f || mx - rf > static_cast<float>(W) || my - rf > static_cast<float>(H))
+    if (g.mx + g.hx < 0.0f || g.my + g.hy < 0.0f || g.mx - g.hx > static_cast<float>(W) ||
+        g.my - g.hy > static_cast<float>(H))
       continue;
-    Range q = pixel_range(mx, my, radii[i], W, H);
+    Range q = pixel_range(g, W, H);
     if (q.x0 > q.x1 || q.y0 > q.y1) continue;
     ranges[i] = q;
     live.push_back(static_cast<int32_t>(i));
@@ -185,7 +185,15 @@ std::vector<Gauss> pack(const float* means, const float* conics, const float* co
     q.inv_a = a > 0.0 ? static_cast<float>(1.0 / a) : 0.0f;
     q.cull = (a > 0.0 && std::isfinite(q.thr) && std::isfinite(q.negdet) && std::isfinite(q.inv_a) &&
               std::isfinite(q.mx) && std::isfinite(q.b)) ? 1 : 0;
-    q.pad = 0.0f;
+    q.hx = q.r;
+    q.hy = q.r;
+    if (q.cull && b * b - a * c < 0.0) {
+      const double det = a * c - b * b;  // ellipse a dx^2 + 2b dx dy + c dy^2 <= thr: |dx| <= sqrt(thr c / det)
+      const double ex = std::sqrt(static_cast<double>(q.thr) * c / det) + ROW_CULL_MARGIN;
+      const double ey = std::sqrt(static_cast<double>(q.thr) * a / det) + ROW_CULL_MARGIN;
+      if (std::isfinite(ex)) q.hx = std::min(q.hx, static_cast<float>(ex));
+      if (std::isfinite(ey)) q.hy = std::min(q.hy, static_cast<float>(ey));
+    }
   }
   return g;
 }
@@ -213,11 +221,10 @@ std::vector<torch::Tensor> forward(torch::Tensor means, torch::Tensor conics, to
   const int W = static_cast<int>(W64), H = static_cast<int>(H64);
   const int64_t N = means.size(0);
   const int tiles_x = (W + TILE - 1) / TILE, tiles_y = (H + TILE - 1) / TILE, n_tiles = tiles_x * tiles_y;
-  std::vector<Range> ranges;
-  Binning b = bin(means.data_ptr<float>(), depths.data_ptr<float>(), radii.data_ptr<int32_t>(), N, W, H, tiles_x,
-                  tiles_y, ranges);
   std::vector<Gauss> G = pack(means.data_ptr<float>(), conics.data_ptr<float>(), colors.data_ptr<float>(),
                               opac.data_ptr<float>(), depths.data_ptr<float>(), radii.data_ptr<int32_t>(), N);
+  std::vector<Range> ranges;
+  Binning b = bin(G, depths.data_ptr<float>(), radii.data_ptr<int32_t>(), N, W, H, tiles_x, tiles_y, ranges);
 
   auto fopt = torch::TensorOptions().dtype(torch::kFloat32);
   auto color = torch::empty({3, H, W}, fopt);
@@ -351,14 +358,7 @@ std::vector<torch::Tensor> backward(torch::Tensor means, torch::Tensor conics, t
   const int64_t n_pairs = t_ids.numel();
   // Same row ranges as the forward binning (only Gaussians present in the tile lists are ever looked up).
   std::vector<Range> ranges(N);
-  {
-    const float* mp = means.data_ptr<float>();
-    const int32_t* rp = radii.data_ptr<int32_t>();
-    for (int64_t k = 0; k < n_pairs; ++k) {
-      const int32_t i = ids[k];
-      ranges[i] = pixel_range(mp[2 * i], mp[2 * i + 1], rp[i], W, H);
-    }
-  }
+  for (int64_t k = 0; k < n_pairs; ++k) ranges[ids[k]] = pixel_range(G[ids[k]], W, H);
   std::vector<float> rec(static_cast<size_t>(n_pairs) * NG);
   if (poison) std::fill(rec.begin(), rec.end(), std::numeric_limits<float>::quiet_NaN());
   const float* tf = tfin.data_ptr<float>();
