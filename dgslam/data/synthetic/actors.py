@@ -78,7 +78,8 @@ def _floor_script(waypoints, speed, start, loop, duration, sit_at=-1, sit_yaw=0.
     sc = _Script()
     yaw = _heading(wp[1] - wp[0]) if len(wp) > 1 else 0.0
     sc.phases.append((-1e9, start, "stand", {"pos": wp[0], "yaw": yaw}))
-    if len(wp) < 2 or speed <= 0:
+    path_length = sum(float(np.linalg.norm(b - a)) for a, b in zip(wp[:-1], wp[1:]))
+    if len(wp) < 2 or speed <= 0 or path_length < 1e-6:
         sc.phases[-1] = (-1e9, 1e9, "stand", {"pos": wp[0], "yaw": yaw})
         return sc
     order = list(range(len(wp)))

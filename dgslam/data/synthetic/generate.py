@@ -39,7 +39,7 @@ from dgslam.geometry.camera import Intrinsics
 from dgslam.geometry.se3 import rotmat_to_quat
 from dgslam.utils.io import write_bytes_atomic, write_json_atomic, write_text_atomic
 
-GENERATOR_VERSION = "1.0"  # bump whenever the files written for a given preset + seed change (it keys the cache)
+GENERATOR_VERSION = "1.1"  # bump whenever the files written for a given preset + seed change (it keys the cache)
 PRESET_DIR = Path(__file__).resolve().parents[3] / "configs" / "synthetic"
 TUM_FR3 = Intrinsics(fx=535.4, fy=539.2, cx=320.1, cy=247.6, width=640, height=480)
 

@@ -6,15 +6,14 @@ consistency), while the noise gives high-frequency, non-repeating detail everywh
 """
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
 LATTICE = 64  # lattice cells per axis (power of two; the lattice wraps)
 # cells per metre of each octave and its weight; the finest is ~2 cm per cell
-OCTAVE_FREQS = (1.7, 4.3, 11.0, 23.0, 47.0)
-OCTAVE_WEIGHTS = (0.0, 0.3, 0.3, 0.24, 0.16)  # octave 0 only drives the colour blotches
+OCTAVE_FREQS = (1.7, 5.5, 15.0, 40.0)
+OCTAVE_WEIGHTS = (0.0, 0.36, 0.36, 0.28)  # octave 0 only drives the colour blotches
 
 PATTERN_NOISE = 0  # noisy blend of two colours
 PATTERN_POSTER = 1  # hard-edged colour blotches with high contrast
@@ -43,12 +42,11 @@ class Materials:
 class SolidTexture:
     """Value-noise solid texture with a seeded lattice, per-octave rotations and offsets."""
 
-    def __init__(self, seed: int, scale: float = 1.0, threads: int = 2):
+    def __init__(self, seed: int, scale: float = 1.0):
         rng = np.random.default_rng([seed, 7919])
         self.lattice = rng.random((LATTICE, LATTICE, LATTICE), dtype=np.float32).ravel()
         self.scale = scale
-        self._pad = None  # lazily built padded lattice
-        self.threads = threads  # worker threads for the octaves (results do not depend on it)
+        self._pad = None  # lazily built lattice rows for the fast path
         self.rot = []
         self.off = []
         for _ in OCTAVE_FREQS:
@@ -94,48 +92,42 @@ class SolidTexture:
     def octaves(self, p: np.ndarray, freq: np.ndarray, reference: bool = False) -> np.ndarray:
         """All octaves at points ``p [N, 3]`` -> ``[K, N]`` in [0, 1].
 
-        Fast path: gathers from a lattice padded by one wrapped plane per axis, so the eight
-        corners are one base index plus constant offsets. ``reference=True``: :meth:`value_noise`.
+        Fast path: the lattice is stored as rows ``(v[i], v[i+x], v[i+y], v[i+x+y])`` of a lattice
+        padded by one wrapped plane per axis, so the eight corners are two row gathers (planes z
+        and z + 1). ``reference=True``: the plain per-corner :meth:`value_noise`.
         """
         out = np.empty((len(OCTAVE_FREQS), len(p)), np.float32)
         P = LATTICE + 1
-        Lp = self._padded()
-        corner = [dx + dy * P + dz * P * P for dz in (0, 1) for dy in (0, 1) for dx in (0, 1)]
-
-        def one(k: int) -> None:
+        rows = self._rows()
+        for k in range(len(OCTAVE_FREQS)):
             q = self.lattice_coords(k, p, freq)
             if reference:
                 out[k] = self.value_noise(q)
-                return
+                continue
             fl = np.floor(q)
             f = q - fl
             f = f * f * (3 - 2 * f)
             i = fl.astype(np.int32) & (LATTICE - 1)  # wrap (two's complement: negatives too)
             base = i[:, 0] + i[:, 1] * P + i[:, 2] * (P * P)
-            c = [np.take(Lp, base + o) for o in corner]
-            fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
-            x00 = c[0] + (c[1] - c[0]) * fx
-            x10 = c[2] + (c[3] - c[2]) * fx
-            x01 = c[4] + (c[5] - c[4]) * fx
-            x11 = c[6] + (c[7] - c[6]) * fx
-            y0 = x00 + (x10 - x00) * fy
-            y1 = x01 + (x11 - x01) * fy
-            out[k] = y0 + (y1 - y0) * fz
-
-        if self.threads > 1 and len(p) > 20_000:
-            # numpy releases the GIL in these large element-wise ops; each octave writes its own row
-            with ThreadPoolExecutor(self.threads) as ex:
-                list(ex.map(one, range(len(OCTAVE_FREQS))))
-        else:
-            for k in range(len(OCTAVE_FREQS)):
-                one(k)
+            z0 = np.take(rows, base, axis=0)  # [N, 4]: (x0y0, x1y0, x0y1, x1y1) at z
+            z1 = np.take(rows, base + P * P, axis=0)
+            fx, fy, fz = f[:, 0:1], f[:, 1], f[:, 2]
+            a = z0[:, 0::2] + (z0[:, 1::2] - z0[:, 0::2]) * fx  # [N, 2]: y0, y1 at z
+            b = z1[:, 0::2] + (z1[:, 1::2] - z1[:, 0::2]) * fx
+            ya = a[:, 0] + (a[:, 1] - a[:, 0]) * fy
+            yb = b[:, 0] + (b[:, 1] - b[:, 0]) * fy
+            out[k] = ya + (yb - ya) * fz
         return out
 
-    def _padded(self) -> np.ndarray:
-        """The lattice, flattened, as ``(L+1)^3`` with wrapped last planes (index L == index 0)."""
+    def _rows(self) -> np.ndarray:
+        """``[(L+1)^3, 4]`` float32 rows ``(v[i], v[i+1], v[i+P], v[i+P+1])`` of the padded lattice (``P = L+1``)."""
         if self._pad is None:
+            P = LATTICE + 1
             L = self.lattice.reshape(LATTICE, LATTICE, LATTICE)  # [z, y, x]
-            self._pad = np.pad(L, ((0, 1), (0, 1), (0, 1)), mode="wrap").ravel()
+            flat = np.pad(L, ((0, 1), (0, 1), (0, 1)), mode="wrap").ravel()
+            flat = np.concatenate([flat, np.zeros(P + 1, np.float32)])  # rows near the end read past it (never used)
+            n = P**3
+            self._pad = np.stack([flat[:n], flat[1 : n + 1], flat[P : n + P], flat[P + 1 : n + P + 1]], 1).copy()
         return self._pad
 
     def albedo(self, p: np.ndarray, material: np.ndarray, mats: Materials, reference: bool = False) -> np.ndarray:
