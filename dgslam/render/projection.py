@@ -100,7 +100,7 @@ def project_gaussians(
     lim_y = FOV_CLAMP * 0.5 * H / fy
     xn = (x * inv_z).clamp(-lim_x, lim_x)
     yn = (y * inv_z).clamp(-lim_y, lim_y)
-    A = R_cw @ covariance_factor(quats, scales)  # [N, 3, 3] (rows: camera axes)
+    A = torch.einsum("ij,njk->nik", R_cw, covariance_factor(quats, scales))  # [N, 3, 3] = R_cw R S
     a_x, a_y, a_z = A[:, 0, :], A[:, 1, :], A[:, 2, :]
     t0 = (fx * inv_z)[:, None] * (a_x - xn[:, None] * a_z)  # row 0 of J A
     t1 = (fy * inv_z)[:, None] * (a_y - yn[:, None] * a_z)  # row 1 of J A
