@@ -37,6 +37,9 @@ def random_scene(n: int, width: int, height: int, seed: int, dtype=torch.float64
         side = torch.where(rnd(k) < 0.5, -1.0, 1.0).to(dtype)
         pc[4 * k : 5 * k, 0] = side * (0.7 + 0.3 * rnd(k)) * width / cam.fx * pc[4 * k : 5 * k, 2]
         log_s[4 * k : 5 * k] = math.log(0.15) + 0.3 * rndn(k, 3)
+        # just in front of the near plane (parts of them behind the camera): huge footprints
+        pc[5 * k : 5 * k + 1, 2] = 0.05 + 0.2 * rnd(1)
+        log_s[5 * k : 5 * k + 1] = math.log(0.05)
     # A random camera pose: T_wc with modest rotation, map means into the world.
     xi = torch.cat([rndn(3) * 0.3, rndn(3) * 0.2])
     T_wc = se3.se3_exp(xi)
