@@ -128,3 +128,41 @@ def test_gsplat_matches_torch_backend():
     assert (a.alpha - b.alpha).abs().max() < 2e-2
     solid = b.alpha > 0.5
     assert (a.depth - b.depth)[solid].abs().max() < 2e-2 * math.ceil(float(b.depth.max()))
+
+
+def _fake_gsplat_rasterization(means, quats, scales, opacities, colors, viewmats, Ks, width, height, near_plane=0.01,
+                               eps2d=0.3, sh_degree=None, packed=True, render_mode="RGB", rasterize_mode="classic",
+                               **unused):
+    """A CPU stand-in written to gsplat's documented contract: wxyz quaternions, pixel (i, j) sampled at
+    (i + 0.5, j + 0.5), SH colours when ``sh_degree`` is set, ``RGB+ED`` = RGB and alpha-normalised depth."""
+    assert render_mode == "RGB+ED" and eps2d == 0.3 and rasterize_mode == "classic" and not packed
+    K = Ks[0]
+    cam = Intrinsics(fx=float(K[0, 0]), fy=float(K[1, 1]), cx=float(K[0, 2]) - 0.5, cy=float(K[1, 2]) - 0.5,
+                     width=width, height=height)
+    q_xyzw = torch.cat([quats[:, 1:], quats[:, :1]], -1)
+    kw = dict(sh=colors, sh_degree=sh_degree) if sh_degree is not None else dict(sh=None, colors=colors)
+    out = render_tensors(means, q_xyzw, scales, opacities, camera=cam, world_to_camera=viewmats[0],
+                         background=torch.zeros(3, dtype=means.dtype), backend="torch", near=near_plane, **kw)
+    ed = out.depth_sum / out.alpha.clamp_min(1e-10)
+    render_colors = torch.cat([out.color, ed[None]], 0).permute(1, 2, 0)[None]
+    return render_colors, out.alpha[None, :, :, None], {"radii": out.radii[None], "means2d": out.means2d[None]}
+
+
+def test_gsplat_bridge_conventions_with_a_fake_gsplat(monkeypatch):
+    """render_gsplat's conversions (quaternion order, +0.5 pixel centres, ED -> depth, background) on CPU."""
+    import sys
+    import types
+
+    from dgslam.render.gsplat_backend import render_gsplat
+
+    monkeypatch.setitem(sys.modules, "gsplat", types.SimpleNamespace(rasterization=_fake_gsplat_rasterization))
+    scene, cam, T_cw, bg = random_scene(80, 36, 28, 9, dtype=torch.float32)
+    a = render_gsplat(**scene, camera=cam, world_to_camera=T_cw, background=bg, near=0.01, sh_degree=3)
+    b = render_tensors(**scene, camera=cam, world_to_camera=T_cw, background=bg, backend="torch")
+    assert a.backend == "gsplat"
+    assert torch.allclose(a.color, b.color, atol=1e-5) and torch.allclose(a.alpha, b.alpha, atol=1e-6)
+    assert torch.allclose(a.depth, b.depth, atol=1e-4) and torch.equal(a.radii, b.radii)
+    cols = torch.rand(80, 3)
+    a = render_gsplat(**scene, camera=cam, world_to_camera=T_cw, background=bg, near=0.01, sh_degree=3, colors=cols)
+    b = render_tensors(**scene, camera=cam, world_to_camera=T_cw, background=bg, backend="torch", colors=cols)
+    assert torch.allclose(a.color, b.color, atol=1e-5)
