@@ -107,7 +107,7 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
 tracking:  # fine Gaussian tracking (dgslam.tracking), paper 3.3
   enabled: true  # fine tracking against the map; false = coarse pose only
   iters: 20  # optimisation iterations per frame (paper: 20)
-  opacity_threshold: 0.99  # tau_track: accumulated opacity above which a pixel is reliable (paper eq. 8)
+  opacity_threshold: 0.9  # tau_track: accumulated opacity above which a pixel is reliable (paper eq. 8; the paper gives no value)
   w_color: 0.5  # lambda_1 of paper eq. 9 (colour L1 term)
   w_depth: 1.0  # lambda_2 of paper eq. 9 (depth L1 term, metres)
   lr_translation: 0.001  # Adam step size of the translation part of the left twist, metres
@@ -137,6 +137,7 @@ mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   lr_sh_rest: 0.000125  # Adam step size of the degree 1..3 SH coefficients
   init_opacity: 0.1  # opacity of a new Gaussian (paper 3.4)
   init_knn: 3  # new Gaussians' scale = mean distance to this many nearest neighbours (paper 3.4)
+  init_scale_factor: 1.0  # the kNN distance is multiplied by this (1 = the paper's rule; smaller = sharper, cheaper renders)
   init_scale_min: 0.002  # metres; lower clamp of a new Gaussian's scale
   init_scale_max: 0.1  # metres; upper clamp of a new Gaussian's scale (isolated points)
   first_radius_factor: 0.5  # the first frame's insertion radius is multiplied by this (paper: halved)
@@ -178,7 +179,7 @@ output:  # what a run writes (dgslam.slam)
   mesh_voxel: 0.02  # TSDF voxel size, metres
   mesh_trunc: 0.08  # TSDF truncation distance, metres
   mesh_depth_max: 6.0  # rendered depth beyond this is not fused, metres
-  mesh_min_opacity: 0.9  # rendered pixels with accumulated opacity below this are not fused
+  mesh_min_opacity: 0.5  # rendered pixels with accumulated opacity below this are not fused
   keyframe_images: -1  # keyframes whose render/input/mask PNGs are written (evenly spread); -1 = all
   preview_images: 4  # side-by-side previews (render | input | mask) of this many keyframes
   log_level: INFO  # log file verbosity (DEBUG, INFO, WARNING)

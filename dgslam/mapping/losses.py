@@ -30,17 +30,15 @@ def ssim_map(x: Tensor, y: Tensor, window: int = 11, sigma: float = 1.5, c1: flo
     C = x.shape[0]
     g = gaussian_window(window, sigma, x.dtype, x.device)
     pad = window // 2
-
-    def blur(t: Tensor) -> Tensor:  # separable Gaussian filter, per channel
-        t = t[None]
-        t = F.conv2d(F.pad(t, (pad, pad, 0, 0)), g.view(1, 1, 1, -1).expand(C, 1, 1, window), groups=C)
-        t = F.conv2d(F.pad(t, (0, 0, pad, pad)), g.view(1, 1, -1, 1).expand(C, 1, window, 1), groups=C)
-        return t[0]
-
-    mu_x, mu_y = blur(x), blur(y)
-    sxx = blur(x * x) - mu_x * mu_x
-    syy = blur(y * y) - mu_y * mu_y
-    sxy = blur(x * y) - mu_x * mu_y
+    # the five local statistics of every channel in one separable filter pass: [5C, H, W]
+    stack = torch.cat([x, y, x * x, y * y, x * y], 0)[None]
+    k = 5 * C
+    t = F.conv2d(F.pad(stack, (pad, pad, 0, 0)), g.view(1, 1, 1, -1).expand(k, 1, 1, window), groups=k)
+    t = F.conv2d(F.pad(t, (0, 0, pad, pad)), g.view(1, 1, -1, 1).expand(k, 1, window, 1), groups=k)[0]
+    mu_x, mu_y, exx, eyy, exy = t.split(C, 0)
+    sxx = exx - mu_x * mu_x
+    syy = eyy - mu_y * mu_y
+    sxy = exy - mu_x * mu_y
     num = (2 * mu_x * mu_y + c1) * (2 * sxy + c2)
     den = (mu_x * mu_x + mu_y * mu_y + c1) * (sxx + syy + c2)
     return num / den
@@ -95,6 +93,6 @@ def mapping_loss(
     l_depth = masked_l1(depth, target_depth, valid)
     s = masked_ssim(color, target_color, static, ssim_window, ssim_sigma) if w_ssim > 0 else color.new_ones(())
     loss = w_color * l_color + w_ssim * (1 - s) + w_depth * l_depth
-    if not math.isfinite(float(loss)):
+    if not math.isfinite(float(loss.detach())):
         raise FloatingPointError("mapping loss is not finite (render or inputs hold NaN/inf)")
-    return loss, {"color": float(l_color), "ssim": float(s), "depth": float(l_depth)}
+    return loss, {"color": float(l_color.detach()), "ssim": float(s.detach()), "depth": float(l_depth.detach())}

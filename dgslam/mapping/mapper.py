@@ -182,6 +182,7 @@ class Mapper:
         sel = torch.as_tensor(idx, dtype=torch.long, device=pts.device)
         new_pts = pts[sel]
         scales = adding.knn_scales(pts_np[idx], existing, cfg.init_knn, cfg.init_scale_min, cfg.init_scale_max)
+        scales = np.clip(scales * cfg.init_scale_factor, cfg.init_scale_min, cfg.init_scale_max)
         rgb = kf.rgb.reshape(3, -1)[:, cand.pixels[sel]].T
         params = adding.new_gaussian_params(
             new_pts.to(self.device, self.gmap.dtype), rgb.to(self.device, self.gmap.dtype),
@@ -213,7 +214,7 @@ class Mapper:
                     cfg.ssim_window, cfg.ssim_sigma,
                 )
                 loss = l if loss is None else loss + l
-                total += float(l)
+                total += float(l.detach())
             loss.backward()
             opt.step()
             if it == 0:

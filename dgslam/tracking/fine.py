@@ -109,7 +109,7 @@ class FineTracker:
                     )
                 depth_mask = mask & (depth > 0)
             loss = tracking_loss(out.color, out.depth, rgb, depth, mask, depth_mask, cfg.w_color, cfg.w_depth)
-            lf = float(loss)
+            lf = float(loss.detach())
             if it == 0:
                 loss_start = lf
             if not math.isfinite(lf) or lf > cfg.explode_factor * loss_start:

@@ -1,0 +1,6 @@
+# DG-SLAM on the synthetic preset configs/synthetic/walking_xyz.yaml.
+inherit_from: synthetic.yaml
+data:
+  synthetic_preset: configs/synthetic/walking_xyz.yaml
+output:
+  dir: output/synthetic_walking_xyz

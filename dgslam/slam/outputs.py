@@ -1,0 +1,186 @@
+"""What a run writes into its output folder, atomically, so that a crash mid-run leaves a readable folder.
+
+Layout::
+
+    config.yaml          the resolved config (every key)
+    log.txt              the run's log (tracking fallbacks, Gaussian-cap warnings, ...)
+    metrics.json         status (running | failed | done), counts, timing, peak memory; ATE/recon/render metrics
+    traj_est.txt         every frame's camera-to-world pose, TUM format (while running: the online poses so far)
+    traj_keyframes.txt   the keyframes' poses, TUM format
+    map.ply              the Gaussian map, 3DGS PLY layout
+    mesh.ply             TSDF fusion of rendered depth/colour at the keyframe poses
+    keyframes/<frame>_{render,input,mask}.png   map render, input colour, motion mask (255 = dynamic)
+    preview/<frame>.png  render | input | mask side by side, for a few keyframes
+"""
+from __future__ import annotations
+
+import logging
+import os
+import resource
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import torch
+
+from dgslam.config import write_yaml_atomic
+from dgslam.eval.trajectory import Trajectory, write_trajectory
+from dgslam.slam.config import SLAMConfig
+from dgslam.utils.io import write_image_atomic, write_json_atomic
+
+log = logging.getLogger("dgslam.slam")
+
+
+def peak_memory_mb() -> float:
+    """Peak resident memory of this process so far (MiB)."""
+    r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return r / 1024.0 if sys.platform != "darwin" else r / (1024.0 * 1024.0)
+
+
+def evenly_spread(ids: list[int], count: int) -> list[int]:
+    """``count`` items of ``ids`` spread evenly (first and last included); ``count < 0`` = all."""
+    if count < 0 or count >= len(ids):
+        return list(ids)
+    if count == 0:
+        return []
+    pick = np.unique(np.round(np.linspace(0, len(ids) - 1, count)).astype(int))
+    return [ids[i] for i in pick]
+
+
+class RunWriter:
+    """Writes a run folder (see the module docstring); also attaches ``log.txt`` to the ``dgslam`` logger."""
+
+    def __init__(self, out_dir: str | os.PathLike, cfg: SLAMConfig):
+        self.dir = Path(out_dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.cfg = cfg
+        self.t_start = time.perf_counter()
+        self.metrics: dict = {"status": "running"}
+        write_yaml_atomic(cfg, self.dir / "config.yaml")
+        self._handler = logging.FileHandler(self.dir / "log.txt", mode="w", encoding="utf-8")
+        self._handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        level = getattr(logging, cfg.output.log_level.upper(), None)
+        if not isinstance(level, int):
+            raise ValueError(f"output.log_level = {cfg.output.log_level!r}: expected DEBUG, INFO or WARNING")
+        self._handler.setLevel(level)
+        root = logging.getLogger("dgslam")
+        root.addHandler(self._handler)
+        if root.level == logging.NOTSET or root.level > level:
+            root.setLevel(level)
+        self.write_metrics()
+
+    # ------------------------------------------------------------------ pieces
+    def write_metrics(self, **update) -> None:
+        self.metrics.update(update)
+        self.metrics["wall_s"] = time.perf_counter() - self.t_start
+        self.metrics["peak_mb"] = peak_memory_mb()
+        write_json_atomic(self.dir / "metrics.json", _jsonable(self.metrics))
+
+    def write_trajectory(self, timestamps: np.ndarray, poses: np.ndarray, name: str = "traj_est.txt") -> Path:
+        return write_trajectory(self.dir / name, Trajectory(np.asarray(timestamps), np.asarray(poses)))
+
+    def progress(self, slam) -> None:
+        """Periodic write (every ``output.save_every`` frames): the online trajectory so far and the counts."""
+        n = slam.num_frames
+        every = self.cfg.output.save_every
+        if every > 0 and n % every == 0:
+            t, P = slam.current_trajectory()
+            self.write_trajectory(t, P)
+            self.write_metrics(frames=n, keyframes=len(slam.kf_order), num_gaussians=len(slam.mapper), partial=True)
+
+    def failed(self, slam, exc: BaseException) -> None:
+        """Write what was done before ``exc``: the online trajectory, the map so far, the error."""
+        try:
+            if slam is not None and slam.num_frames:
+                t, P = slam.current_trajectory()
+                self.write_trajectory(t, P)
+                if len(slam.mapper):
+                    slam.mapper.gmap.export_ply(self.dir / "map.ply")
+            self.write_metrics(status="failed", error=f"{type(exc).__name__}: {exc}", partial=True,
+                               frames=0 if slam is None else slam.num_frames)
+        except Exception as e2:  # never hide the original error
+            log.error("could not write the partial outputs: %s", e2)
+        log.error("run failed: %s: %s", type(exc).__name__, exc)
+
+    def final(self, result, frames: int, loop_s: float) -> None:
+        """Write every output of a finished run (``result``: :class:`dgslam.slam.pipeline.SLAMResult`; ``loop_s``: seconds of SLAM, outputs excluded)."""
+        cfg = self.cfg
+        self.write_trajectory(result.timestamps, result.poses)
+        kf_t = result.timestamps[result.keyframe_indices] if result.keyframe_indices else np.zeros(0)
+        if len(kf_t):
+            self.write_trajectory(kf_t, result.keyframe_poses, "traj_keyframes.txt")
+        mapper = result.mapper
+        if len(mapper):
+            mapper.gmap.export_ply(self.dir / "map.ply")
+        kf_ids = list(mapper.order)
+        self._keyframe_images(mapper, evenly_spread(kf_ids, cfg.output.keyframe_images),
+                              evenly_spread(kf_ids, cfg.output.preview_images))
+        mesh_info = {}
+        if cfg.output.mesh and len(mapper):
+            from dgslam.slam.mesh import fuse_tsdf, rendered_views, write_mesh_atomic
+
+            t0 = time.perf_counter()
+            mesh = fuse_tsdf(rendered_views(mapper, kf_ids, cfg.output.mesh_min_opacity), mapper.intr,
+                             cfg.output.mesh_voxel, cfg.output.mesh_trunc, cfg.output.mesh_depth_max)
+            write_mesh_atomic(mesh, self.dir / "mesh.ply")
+            mesh_info = {"mesh_vertices": len(mesh.vertices), "mesh_triangles": len(mesh.triangles),
+                         "mesh_s": time.perf_counter() - t0}
+        tr = [k.tracking for k in result.keyframes]
+        fine = [t for t in tr if t is not None]
+        mp = [k.mapping for k in result.keyframes]
+        wall = time.perf_counter() - self.t_start
+        self.write_metrics(
+            status="done", partial=False, frames=frames, keyframes=len(kf_ids), num_gaussians=len(mapper),
+            fps=frames / max(loop_s, 1e-9), loop_s=loop_s,
+            timing_s=result.timing,
+            tracking={
+                "refined": sum(t.refined for t in fine), "kept_coarse": sum(not t.refined for t in fine),
+                "failures": sum(t.failure for t in fine), "not_run": sum(t is None for t in tr),
+                "mean_jump_cm": float(np.mean([t.jump_translation * 100 for t in fine if t.refined])) if any(t.refined for t in fine) else None,
+            },
+            mapping={
+                "added_stage1": sum(m.added_stage1 for m in mp), "added_stage2": sum(m.added_stage2 for m in mp),
+                "dropped_by_radius": sum(m.dropped_by_radius for m in mp), "dropped_by_cap": sum(m.dropped_by_cap for m in mp),
+                "pruned_rules": sum(m.pruned_rules for m in mp), "pruned_recheck": sum(m.pruned_recheck for m in mp),
+                "cap_reached": mapper.cap_warned > 0,
+            },
+            mean_dynamic_fraction=float(np.mean([k.dynamic_fraction for k in result.keyframes])) if result.keyframes else None,
+            run_wall_s=wall, **mesh_info,
+        )
+
+    def _keyframe_images(self, mapper, ids: list[int], preview: list[int]) -> None:
+        for k in sorted(set(ids) | set(preview)):
+            kf = mapper.keyframes[k]
+            with torch.no_grad():
+                out = mapper.render(kf.pose_c2w)
+            ren = _u8(out.color.permute(1, 2, 0))
+            inp = _u8(kf.rgb.permute(1, 2, 0))
+            msk = ((~kf.static).cpu().numpy().astype(np.uint8)) * 255
+            if k in ids:
+                write_image_atomic(self.dir / "keyframes" / f"{k:06d}_render.png", ren)
+                write_image_atomic(self.dir / "keyframes" / f"{k:06d}_input.png", inp)
+                write_image_atomic(self.dir / "keyframes" / f"{k:06d}_mask.png", msk)
+            if k in preview:
+                write_image_atomic(self.dir / "preview" / f"{k:06d}.png", np.concatenate([ren, inp, np.repeat(msk[..., None], 3, 2)], 1))
+
+    def close(self) -> None:
+        logging.getLogger("dgslam").removeHandler(self._handler)
+        self._handler.close()
+
+
+def _u8(t: torch.Tensor) -> np.ndarray:
+    return (t.detach().clamp(0, 1).cpu().numpy() * 255 + 0.5).astype(np.uint8)
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x

@@ -1,0 +1,293 @@
+"""The DG-SLAM loop (paper Fig. 1): frames -> semantic prior -> front end -> motion mask -> fine tracking -> mapping.
+
+Per frame (:meth:`DGSLAM.step`):
+
+1. the semantic prior of the frame (``Frame.semantic`` if the loader set it, else the provider), passed to the
+   front end as its first static mask;
+2. the front end's coarse pose (DROID-style VO, :class:`dgslam.frontend.frontend.Frontend`); for a new keyframe
+   it calls back after its first BA round and gets the keyframe's motion mask (depth warp over the last
+   ``masks.window`` keyframes, united with the prior), used by its remaining BA rounds;
+3. keyframes only: fine tracking against the map (:class:`dgslam.tracking.fine.FineTracker`), the refined pose
+   written back into the front end (``set_keyframe_pose``), then mapping (:class:`dgslam.mapping.mapper.Mapper`).
+
+At the end (:meth:`DGSLAM.finish`) the front end's final global BA and trajectory filler give every frame a pose.
+Without the front end (``frontend.enabled: false``) every frame is fine-tracked from a constant-velocity start and
+every ``tracking.keyframe_every``-th frame is mapped.
+
+The entry point takes :class:`dgslam.data.Frame` records, which carry no ground truth (structurally: the field does
+not exist), so nothing here can see it. Deterministic for a config and seed (no sampling depends on timing).
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Optional
+
+import numpy as np
+import torch
+
+from dgslam.data.frame import Frame
+from dgslam.geometry.camera import Intrinsics
+from dgslam.mapping.keyframe import MapKeyframe, downscale_images, downscale_intrinsics
+from dgslam.mapping.mapper import Mapper, MappingStats
+from dgslam.masks import MotionMaskGenerator
+from dgslam.slam.coarse import ConstantVelocity
+from dgslam.slam.config import SLAMConfig
+from dgslam.tracking.fine import FineTracker, TrackingResult
+
+Tensor = torch.Tensor
+log = logging.getLogger("dgslam.slam")
+
+
+@dataclass
+class KeyframeInfo:
+    """What happened at one keyframe: its coarse pose, fine tracking (None = not run) and mapping."""
+
+    frame_index: int
+    timestamp: float
+    coarse_pose: Tensor
+    tracking: Optional[TrackingResult]
+    mapping: MappingStats
+    dynamic_fraction: float
+
+
+@dataclass
+class SLAMResult:
+    """The run's estimate.
+
+    timestamps ``[N]`` s and poses ``[N, 4, 4]`` float64 camera-to-world of every frame (after the final BA and the
+    trajectory filler); keyframe_indices (positions in that list) and keyframe_poses ``[K, 4, 4]``; the mapper (map
+    and the keyframes it was optimised on, with their poses and masks); per-keyframe records; seconds per stage.
+    """
+
+    timestamps: np.ndarray
+    poses: np.ndarray
+    keyframe_indices: list[int]
+    keyframe_poses: np.ndarray
+    mapper: Mapper
+    keyframes: list[KeyframeInfo]
+    dynamic_masks: dict[int, Tensor]
+    timing: dict[str, float] = field(default_factory=dict)
+
+
+def crop_to_multiple(frame: Frame, multiple: int = 8) -> Frame:
+    """Cut the right/bottom border so ``H, W`` are multiples of ``multiple`` (intrinsics keep cx, cy)."""
+    H, W = frame.depth.shape
+    h, w = H - H % multiple, W - W % multiple
+    if (h, w) == (H, W):
+        return frame
+    intr = dataclasses.replace(frame.intrinsics, width=w, height=h)
+    sem = None if frame.semantic is None else frame.semantic[:h, :w]
+    return dataclasses.replace(frame, rgb=frame.rgb[:h, :w], depth=frame.depth[:h, :w], intrinsics=intr, semantic=sem)
+
+
+class DGSLAM:
+    """The SLAM system; feed frames with :meth:`step`, then call :meth:`finish`.
+
+    Args:
+        cfg: the whole run's config.
+        intrinsics: the camera of the frames (after the loader's resize/crop); cropped here to multiples of 8.
+        device: torch device of all the work.
+        semantic: a :class:`dgslam.masks.semantic.SemanticProvider` (None = no prior besides ``Frame.semantic``).
+        frontend_factory: builds the coarse tracker (tests may pass a stub); default the project's Frontend.
+    """
+
+    def __init__(self, cfg: SLAMConfig, intrinsics: Intrinsics, device: torch.device, semantic=None,
+                 frontend_factory: Optional[Callable] = None):
+        self.cfg = cfg
+        self.device = device
+        w, h = intrinsics.width - intrinsics.width % 8, intrinsics.height - intrinsics.height % 8
+        self.intr = dataclasses.replace(intrinsics, width=w, height=h)
+        self.semantic = semantic
+        self.mask_gen = MotionMaskGenerator(cfg.masks, self.intr, device)
+        self.mapper = Mapper(cfg.mapping, cfg.render, downscale_intrinsics(self.intr, cfg.mapping.downscale), device)
+        self.tracker = FineTracker(cfg.tracking, cfg.render, downscale_intrinsics(self.intr, cfg.tracking.downscale), device)
+        self.frontend = None
+        if cfg.frontend.enabled:
+            if frontend_factory is None:
+                from dgslam.frontend.frontend import Frontend
+
+                frontend_factory = Frontend
+            self.frontend = frontend_factory(cfg.frontend, self.intr, device)
+        self.cv = ConstantVelocity()
+        self.timestamps: list[float] = []
+        self.online_poses: list[Tensor] = []  # each frame's pose as known right after it was tracked
+        self.position: dict[int, int] = {}  # Frame.index -> position in step order
+        self.kf_order: list[int] = []  # Frame.index of the keyframes, in order
+        self.kf_depth: dict[int, Tensor] = {}  # Frame.index -> full-resolution depth (mask windows)
+        self.kf_pose: dict[int, Tensor] = {}  # Frame.index -> latest known camera-to-world pose
+        self.dynamic_masks: dict[int, Tensor] = {}  # Frame.index -> [H, W] bool fused motion mask (True = dynamic)
+        self.keyframes: list[KeyframeInfo] = []
+        self.timing = {"frontend": 0.0, "masks": 0.0, "tracking": 0.0, "mapping": 0.0, "finish": 0.0}
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def num_frames(self) -> int:
+        return len(self.timestamps)
+
+    def _semantic(self, frame: Frame) -> Optional[Tensor]:
+        if not self.cfg.masks.use_semantic:
+            return None
+        m = frame.semantic
+        if m is None and self.semantic is not None:
+            m = self.semantic.mask(frame.name, frame.rgb, frame.depth.shape)
+        if m is None:
+            return None
+        return torch.as_tensor(np.ascontiguousarray(m), device=self.device).to(torch.bool)
+
+    def _pose_of_kf(self, idx: int) -> Tensor:
+        if self.frontend is not None and idx in self._frontend_keyframes():
+            return torch.as_tensor(self.frontend.keyframe_pose(idx)).to(torch.float64).cpu()
+        return self.kf_pose[idx]
+
+    def _frontend_keyframes(self) -> set[int]:
+        return set(int(k) for k in self.frontend.keyframe_ids())
+
+    def _motion_mask(self, depth: Tensor, pose: Tensor, sem: Optional[Tensor]):
+        t0 = time.perf_counter()
+        window = [(self.kf_depth[p], self._pose_of_kf(p)) for p in self.kf_order[-self.cfg.masks.window:]]
+        res = self.mask_gen.keyframe_mask(depth, pose, window, sem)
+        self.timing["masks"] += time.perf_counter() - t0
+        return res
+
+    # ------------------------------------------------------------------ one frame
+    def step(self, frame: Frame) -> None:
+        """Track one frame (and map it when it becomes a keyframe)."""
+        if not isinstance(frame, Frame):
+            raise TypeError(f"DGSLAM.step takes dgslam.data.Frame records, got {type(frame).__name__}")
+        frame = crop_to_multiple(frame, 8)
+        if (frame.intrinsics.width, frame.intrinsics.height) != (self.intr.width, self.intr.height):
+            raise ValueError(
+                f"frame {frame.index} ({frame.name}): {frame.intrinsics.width}x{frame.intrinsics.height} does not "
+                f"match the run's {self.intr.width}x{self.intr.height}"
+            )
+        pos = self.num_frames
+        if frame.index in self.position:
+            raise ValueError(f"frame index {frame.index} ({frame.name}) was already tracked")
+        self.position[frame.index] = pos
+        rgb = torch.from_numpy(np.ascontiguousarray(frame.rgb)).to(self.device, torch.float32).permute(2, 0, 1).contiguous()
+        depth = torch.from_numpy(np.ascontiguousarray(frame.depth)).to(self.device, torch.float32)
+        sem = self._semantic(frame)
+        if self.frontend is not None:
+            self._step_frontend(pos, frame, rgb, depth, sem)
+        else:
+            self._step_constant_velocity(pos, frame, rgb, depth, sem)
+
+    def _step_frontend(self, pos: int, frame: Frame, rgb: Tensor, depth: Tensor, sem: Optional[Tensor]) -> None:
+        holder = {}
+
+        def mask_callback(fe, slot):
+            pose = torch.as_tensor(fe.keyframe_pose(frame.index)).to(torch.float64).cpu()
+            holder["mask"] = self._motion_mask(depth, pose, sem)
+            return ~holder["mask"].fused
+
+        t0, m0 = time.perf_counter(), self.timing["masks"]
+        static0 = None if sem is None else ~sem
+        tr = self.frontend.track(frame, static_mask=static0, mask_callback=mask_callback)
+        self.timing["frontend"] += time.perf_counter() - t0 - (self.timing["masks"] - m0)
+        pose = torch.as_tensor(tr.pose_c2w).to(torch.float64).cpu()
+        self.timestamps.append(float(frame.timestamp))
+        self.online_poses.append(pose)
+        if not tr.is_keyframe:
+            return
+        if "mask" not in holder:
+            holder["mask"] = self._motion_mask(depth, pose, sem)
+        res = holder["mask"]
+        coarse = pose.clone()
+        tracking = None
+        if self.cfg.tracking.enabled and len(self.mapper) > 0:
+            tracking = self._fine(frame.index, rgb, depth, ~res.fused, pose)
+            if tracking.refined:
+                pose = tracking.pose_c2w
+                self.frontend.set_keyframe_pose(frame.index, pose)
+                self.online_poses[-1] = pose
+        # earlier keyframes still in the front end's window may have moved in its BA: map with their latest poses
+        live = self._frontend_keyframes()
+        for k in self.kf_order:
+            if k in live:
+                self.kf_pose[k] = torch.as_tensor(self.frontend.keyframe_pose(k)).to(torch.float64).cpu()
+                self.mapper.update_pose(k, self.kf_pose[k])
+        self._map(frame, rgb, depth, res.fused, pose, coarse, tracking)
+
+    def _step_constant_velocity(self, pos: int, frame: Frame, rgb: Tensor, depth: Tensor, sem: Optional[Tensor]) -> None:
+        coarse = self.cv.predict()
+        pose = coarse
+        res = self._motion_mask(depth, coarse, sem)
+        tracking = None
+        if self.cfg.tracking.enabled and len(self.mapper) > 0:
+            tracking = self._fine(frame.index, rgb, depth, ~res.fused, coarse)
+            pose = tracking.pose_c2w
+        self.cv.update(pose)
+        self.timestamps.append(float(frame.timestamp))
+        self.online_poses.append(pose)
+        if pos % max(1, self.cfg.tracking.keyframe_every) == 0:
+            if tracking is not None and tracking.refined:
+                res = self._motion_mask(depth, pose, sem)
+            self._map(frame, rgb, depth, res.fused, pose, coarse, tracking)
+
+    def _fine(self, index: int, rgb: Tensor, depth: Tensor, static: Tensor, pose: Tensor) -> TrackingResult:
+        t0 = time.perf_counter()
+        r, d, s = downscale_images(rgb, depth, static, self.cfg.tracking.downscale)
+        out = self.tracker.track(self.mapper.gmap, r, d, s, pose, frame_index=index)
+        self.timing["tracking"] += time.perf_counter() - t0
+        return out
+
+    def _map(self, frame, rgb, depth, dynamic, pose, coarse, tracking) -> None:
+        t0 = time.perf_counter()
+        r, d, s = downscale_images(rgb, depth, ~dynamic, self.cfg.mapping.downscale)
+        stats = self.mapper.map_keyframe(MapKeyframe(frame.index, r, d, s, pose))
+        self.timing["mapping"] += time.perf_counter() - t0
+        k = frame.index
+        self.kf_order.append(k)
+        self.kf_depth[k] = depth
+        self.kf_pose[k] = pose
+        self.dynamic_masks[k] = dynamic
+        # only the last masks.window keyframes' depths are needed for later masks
+        for p in self.kf_order[: -self.cfg.masks.window]:
+            self.kf_depth.pop(p, None)
+        self.keyframes.append(KeyframeInfo(frame.index, float(frame.timestamp), coarse, tracking, stats,
+                                           float(dynamic.float().mean())))
+
+    # ------------------------------------------------------------------ the end
+    def current_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """(timestamps ``[n]``, poses ``[n, 4, 4]``) of the frames tracked so far, as known online."""
+        if not self.online_poses:
+            return np.zeros(0), np.zeros((0, 4, 4))
+        return np.asarray(self.timestamps), torch.stack(self.online_poses).numpy()
+
+    def finish(self) -> SLAMResult:
+        """Final global BA and trajectory filler (front end), then the result."""
+        if self.num_frames == 0:
+            raise ValueError("DGSLAM.finish: no frames were tracked")
+        t0 = time.perf_counter()
+        if self.frontend is not None:
+            poses = torch.as_tensor(self.frontend.finalize()).to(torch.float64).cpu().numpy()
+            if poses.shape != (self.num_frames, 4, 4):
+                raise RuntimeError(f"the front end's finalize() gave {poses.shape}, expected ({self.num_frames}, 4, 4)")
+        else:
+            poses = torch.stack(self.online_poses).numpy()
+        self.timing["finish"] += time.perf_counter() - t0
+        kf_idx = [self.position[k] for k in self.kf_order]
+        return SLAMResult(
+            timestamps=np.asarray(self.timestamps), poses=poses, keyframe_indices=kf_idx,
+            keyframe_poses=poses[kf_idx] if kf_idx else np.zeros((0, 4, 4)), mapper=self.mapper,
+            keyframes=self.keyframes, dynamic_masks=self.dynamic_masks, timing=dict(self.timing),
+        )
+
+
+def run_pipeline(frames: Iterable[Frame], intrinsics: Intrinsics, cfg: SLAMConfig, device: torch.device,
+                 semantic=None, on_frame: Optional[Callable[[DGSLAM], None]] = None, **kw) -> SLAMResult:
+    """Run DG-SLAM over ``frames`` (an iterable of :class:`Frame`, which hold no ground truth) and return the result.
+
+    ``on_frame(slam)`` is called after every frame (progress bars, periodic writes).
+    """
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed % (2**32))
+    slam = DGSLAM(cfg, intrinsics, device, semantic, **kw)
+    for frame in frames:
+        slam.step(frame)
+        if on_frame is not None:
+            on_frame(slam)
+    return slam.finish()

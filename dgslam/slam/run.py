@@ -1,0 +1,208 @@
+"""A whole run from a config: load the sequence, run DG-SLAM on its frames, write the outputs, evaluate.
+
+The pipeline sees only the frames; ground truth (``Sequence.ground_truth``) and the synthetic scene's geometry
+(``<sequence>/static_points.ply``) are used after the run, on the written files, by the project's evaluators.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from pathlib import Path
+from typing import Iterable, Optional
+
+import numpy as np
+import torch
+import yaml
+
+from dgslam.config import ConfigError
+from dgslam.slam.config import SLAMConfig, load_slam_config
+from dgslam.slam.outputs import RunWriter
+from dgslam.slam.pipeline import DGSLAM
+from dgslam.utils.cli import resolve_device
+
+log = logging.getLogger("dgslam.slam")
+
+RECON_GT_NAME = "static_points.ply"  # the synthetic generator's static point cloud, beside the sequence
+RECON_CULL_STRIDE = 5  # every 5th frame's GT pose and depth decide which GT points count as observed
+
+
+def flatten_overrides(path: str | Path) -> list[str]:
+    """A small YAML override file (e.g. ``configs/ablation/no_pruning.yaml``) -> ``["a.b=value", ...]``."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"override file not found: {path}")
+    data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: an override file must be a mapping")
+    if "inherit_from" in data:
+        raise ConfigError(f"{path}: an override file cannot use inherit_from (it applies on top of any config)")
+    out: list[str] = []
+
+    def walk(node, prefix):
+        for k, v in node.items():
+            key = f"{prefix}{k}"
+            if isinstance(v, dict):
+                walk(v, key + ".")
+            else:
+                out.append(f"{key}={yaml.safe_dump(v, default_flow_style=True).strip().removesuffix('...').strip()}")
+
+    walk(data, "")
+    return out
+
+
+def load_run_config(config: str | Path, overrides: Iterable[str] = (), ablations: Iterable[str | Path] = (),
+                    out: Optional[str] = None) -> SLAMConfig:
+    """The config of a run: file, then each ablation file's keys, then ``key=value`` overrides, then ``--out``."""
+    ov: list[str] = []
+    for a in ablations:
+        ov += flatten_overrides(a)
+    ov += list(overrides)
+    if out is not None:
+        ov.append(f"output.dir={out}")
+    return load_slam_config(config, ov)
+
+
+def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, frontend_factory=None) -> dict:
+    """Run DG-SLAM as ``cfg`` says; returns the final ``metrics.json`` content.
+
+    ``sequence`` replaces the loader (tests); ``frontend_factory`` replaces the front end (tests).
+    """
+    from dgslam.data import load_sequence
+    from dgslam.masks.semantic import make_semantic_provider
+
+    device = resolve_device(cfg.device)
+    seq = load_sequence(cfg.data) if sequence is None else sequence
+    writer = RunWriter(cfg.output.dir, cfg)
+    slam = None
+    try:
+        semantic = FrameAlignedSemantic(make_semantic_provider(cfg.masks.semantic, seq.path), getattr(seq, "geometry", None))
+        torch.manual_seed(cfg.seed)
+        np.random.seed(cfg.seed % (2**32))
+        slam = DGSLAM(cfg, seq.intrinsics, device, semantic, frontend_factory=frontend_factory)
+        writer.write_metrics(sequence=str(seq.path), frames_total=len(seq), device=str(device),
+                             resolution=[slam.intr.width, slam.intr.height],
+                             map_resolution=[slam.mapper.intr.width, slam.mapper.intr.height])
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(seq), unit="frame", desc="DG-SLAM", dynamic_ncols=True)
+        t0 = time.perf_counter()
+        for frame in frames_only(seq):
+            slam.step(frame)
+            writer.progress(slam)
+            if bar is not None:
+                el = time.perf_counter() - t0
+                bar.set_postfix(fps=f"{slam.num_frames / max(el, 1e-9):.2f}", kf=len(slam.kf_order),
+                                gaussians=len(slam.mapper), refresh=False)
+                bar.update(1)
+        result = slam.finish()
+        loop_s = time.perf_counter() - t0
+        if bar is not None:
+            bar.close()
+        writer.final(result, slam.num_frames, loop_s)
+        evaluate_run(writer, seq)
+        return writer.metrics
+    except BaseException as e:
+        writer.failed(slam, e)
+        raise
+    finally:
+        writer.close()
+
+
+class FrameAlignedSemantic:
+    """A semantic provider whose masks are put through the loader's resize/crop so they match the frames.
+
+    File-based providers give masks at the files' (native) size; this applies the sequence's
+    :class:`dgslam.data.images.FrameGeometry` to them (nearest neighbour), or a nearest resize when no geometry is
+    known.
+    """
+
+    def __init__(self, provider, geometry=None):
+        self.provider = provider
+        self.geometry = None if geometry is None else dataclasses.replace(geometry, depth_trunc=0.0)
+        self.name = getattr(provider, "name", "semantic")
+
+    def mask(self, name, rgb=None, shape=None):
+        from dgslam.masks.semantic import FileMaskProvider
+
+        if isinstance(self.provider, FileMaskProvider):  # files hold native-size masks: read as they are
+            m = self.provider.mask(name, None, None)
+        else:  # a model runs on the frame itself
+            m = self.provider.mask(name, rgb, shape)
+        if m is None or shape is None or tuple(m.shape) == tuple(shape):
+            return m
+        m = np.asarray(m).astype(np.float32)
+        native = None if self.geometry is None else self.geometry.camera.intrinsics
+        if native is not None and m.shape == (native.height, native.width):
+            _, m = self.geometry.apply(np.zeros(m.shape + (3,), np.float32), m)
+        if tuple(m.shape) != tuple(shape):
+            import cv2
+
+            m = cv2.resize(m, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
+        return m > 0.5
+
+
+def recon_against_observed(out: Path, seq, gt_geom: Path, align, stride: int = RECON_CULL_STRIDE) -> dict:
+    """Recon metrics of ``out/mesh.ply`` (placed by ``align``) against the GT points the run's frames observed.
+
+    The culled ground truth is written to ``out/gt_observed_points.ply`` so ``eval.py recon`` can reproduce it.
+    """
+    import trimesh
+
+    from dgslam.eval.recon import observed_points, recon_metrics
+
+    pts = np.asarray(trimesh.load(str(gt_geom), process=False).vertices, np.float64)
+    valid = seq.ground_truth_valid()
+    idx = [i for i in range(0, len(seq), stride) if valid[i]]
+    seen = observed_points(pts, (seq[i].depth for i in idx), (seq.ground_truth.poses[i] for i in idx), seq.intrinsics)
+    if not seen.any():
+        raise ValueError(f"no ground-truth point of {gt_geom} is observed by the frames")
+    gt_obs = out / "gt_observed_points.ply"
+    from dgslam.utils.io import atomic_path
+
+    with atomic_path(gt_obs) as tmp:
+        trimesh.PointCloud(pts[seen]).export(str(tmp), file_type="ply")
+    res = recon_metrics(out / "mesh.ply", gt_obs, transform=align).to_json()
+    res.update(gt_points_observed=int(seen.sum()), gt_points_total=len(pts), gt_cull_stride=stride)
+    return res
+
+
+def frames_only(seq):
+    """The frames of a sequence, nothing else (the pipeline's only input)."""
+    for frame in seq:
+        yield frame
+
+
+def evaluate_run(writer: RunWriter, seq) -> None:
+    """ATE (ground truth), reconstruction (``static_points.ply``) and render metrics of a finished run folder."""
+    from dgslam.eval import ate, read_trajectory
+    from dgslam.eval.trajectory import Trajectory
+
+    out = writer.dir
+    cfg = writer.cfg
+    align = None
+    if seq.ground_truth is not None:
+        gt = Trajectory.from_ground_truth(seq.ground_truth)
+        if len(gt):
+            from dgslam.eval.recon import first_pose_alignment
+
+            est = read_trajectory(out / "traj_est.txt")
+            r = ate(gt, est, align=cfg.eval.align, max_dt=cfg.eval.max_dt)
+            writer.write_metrics(ate=r.to_json(), ate_rmse_m=r.stats["rmse"])
+            align = first_pose_alignment(gt, est, cfg.eval.max_dt)
+    gt_geom = Path(seq.path) / RECON_GT_NAME
+    if (out / "mesh.ply").is_file() and gt_geom.is_file() and align is not None:
+        try:
+            writer.write_metrics(recon=recon_against_observed(out, seq, gt_geom, align))
+        except ValueError as e:
+            log.warning("reconstruction metrics not computed: %s", e)
+    if (out / "keyframes").is_dir():
+        from dgslam.eval.render_metrics import render_metrics
+
+        try:
+            rm = render_metrics(out)
+            writer.write_metrics(psnr=rm.psnr, ssim=rm.ssim)
+        except ValueError as e:
+            log.warning("render metrics not computed: %s", e)

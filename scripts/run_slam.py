@@ -1,0 +1,64 @@
+#!/usr/bin/env python
+"""Run DG-SLAM on a sequence and write the run folder (trajectory, map, mesh, renders, metrics, log).
+
+Examples:
+  python scripts/run_slam.py configs/synthetic_slam/walking_xyz.yaml
+  python scripts/run_slam.py configs/bonn/balloon.yaml data.root=/data --out output/balloon
+  python scripts/run_slam.py configs/synthetic_slam/crowd.yaml --ablation configs/ablation/no_pruning.yaml
+
+The ATE (when the sequence has ground truth) is computed after the run from the written traj_est.txt with the
+project's evaluator (dgslam.eval, which agrees with evo); see metrics.json in the output folder.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from dgslam.config import ConfigError  # noqa: E402
+from dgslam.data.errors import DatasetError  # noqa: E402
+from dgslam.slam.run import load_run_config, run_from_config  # noqa: E402
+from dgslam.utils.cli import add_override_argument  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("config", type=Path, help="SLAM config YAML (e.g. configs/synthetic_slam/walking_xyz.yaml)")
+    add_override_argument(ap)
+    ap.add_argument("--out", default=None, help="output folder (overrides output.dir)")
+    ap.add_argument("--ablation", action="append", default=[], metavar="FILE",
+                    help="an override file applied on top of the config (configs/ablation/*.yaml); repeatable")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = ap.parse_intermixed_args(argv)
+    try:
+        cfg = load_run_config(args.config, args.overrides, args.ablation, args.out)
+        m = run_from_config(cfg, progress=not args.no_progress)
+    except (ConfigError, DatasetError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(summary(m, cfg.output.dir))
+    return 0
+
+
+def summary(m: dict, out: str) -> str:
+    lines = [f"DG-SLAM run written to {out}"]
+    lines.append(f"  frames {m.get('frames')}  keyframes {m.get('keyframes')}  Gaussians {m.get('num_gaussians')}  "
+                 f"{m.get('fps', 0):.2f} frames/s  peak memory {m.get('peak_mb', 0):.0f} MiB")
+    tr = m.get("tracking", {})
+    lines.append(f"  fine tracking: {tr.get('refined')} refined, {tr.get('kept_coarse')} kept coarse, "
+                 f"{tr.get('failures')} failures")
+    if m.get("ate_rmse_m") is not None:
+        lines.append(f"  ATE RMSE {m['ate_rmse_m'] * 100:.2f} cm (align {m['ate']['align']}, {m['ate']['n']} poses)")
+    if m.get("recon"):
+        r = m["recon"]
+        lines.append(f"  reconstruction: accuracy {r['acc_cm']:.2f} cm, completion {r['comp_cm']:.2f} cm, "
+                     f"completion ratio {r['comp_ratio']:.1f} %")
+    if m.get("psnr") is not None:
+        lines.append(f"  rendering (static pixels): PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.3f}")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
