@@ -152,9 +152,7 @@ def render_tensors(
 
     proj = project_gaussians(means, quats, scales, opacities, world_to_camera, camera, near)
     if colors is None:
-        dirs = means - camera_center(world_to_camera)
-        dirs = dirs / dirs.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        colors = sh_to_color(sh, dirs, sh_degree)
+        colors = _visible_sh_colors(means, sh, proj.visible, world_to_camera, sh_degree)
     means2d = proj.means2d
     if means2d.requires_grad:
         means2d.retain_grad()
@@ -177,6 +175,27 @@ def render_tensors(
         depth_sum=depth_sum,
         backend=used,
     )
+
+
+def _visible_sh_colors(means: Tensor, sh: Tensor, visible: Tensor, world_to_camera: Tensor, sh_degree: int) -> Tensor:
+    """``[N, 3]`` SH colours, evaluated only for visible Gaussians (the rasterizer ignores the others; zeros there).
+
+    SH of degree 3 with its direction gradient costs about as much as the projection, and a SLAM view sees only
+    part of the map, so culled Gaussians are skipped when there are any.
+    """
+    n_vis = int(visible.sum())
+    if n_vis == visible.numel():
+        idx = None
+        m, k = means, sh
+    else:
+        idx = torch.nonzero(visible).squeeze(1)
+        m, k = means[idx], sh[idx]
+    dirs = m - camera_center(world_to_camera)
+    dirs = dirs / dirs.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    col = sh_to_color(k, dirs, sh_degree)
+    if idx is None:
+        return col
+    return torch.zeros(means.shape[0], 3, dtype=col.dtype, device=col.device).index_copy(0, idx, col)
 
 
 def expected_depth(depth_sum: Tensor, alpha: Tensor) -> Tensor:
