@@ -99,29 +99,30 @@ def assemble(
     free, fidx, kframes, kidx = _index_maps(N, fixed, ii, dev)
     P, K, hw = free.numel(), kframes.numel(), h * w
 
-    # pose-pose blocks
-    WJi, WJj = Ji * W[..., None], Jj * W[..., None]
-    Hii = torch.einsum("ehwrx,ehwry->exy", WJi, Ji)
-    Hij = torch.einsum("ehwrx,ehwry->exy", WJi, Jj)
-    Hjj = torch.einsum("ehwrx,ehwry->exy", WJj, Jj)
-    vi = torch.einsum("ehwrx,ehwr->ex", WJi, r)
-    vj = torch.einsum("ehwrx,ehwr->ex", WJj, r)
+    # pose-pose blocks, as batched matrix products over the 2 * h * w residual rows of each edge
+    E_ = ii.shape[0]
+    Ji2, Jj2 = Ji.reshape(E_, -1, 6), Jj.reshape(E_, -1, 6)
+    W2, r2 = W.reshape(E_, -1, 1), r.reshape(E_, -1, 1)
+    WJi, WJj = Ji2 * W2, Jj2 * W2
+    WJiT, WJjT = WJi.transpose(1, 2), WJj.transpose(1, 2)
+    Hii, Hij, Hjj = torch.bmm(WJiT, Ji2), torch.bmm(WJiT, Jj2), torch.bmm(WJjT, Jj2)
+    vi, vj = torch.bmm(WJiT, r2)[..., 0], torch.bmm(WJjT, r2)[..., 0]
     fi, fj = fidx[ii], fidx[jj]
-    B = torch.zeros(P, P, 6, 6, dtype=dt, device=dev)
-    v = torch.zeros(P, 6, dtype=dt, device=dev)
-    for a, b, H in ((fi, fi, Hii), (fi, fj, Hij), (fj, fi, Hij.transpose(-1, -2)), (fj, fj, Hjj)):
-        m = (a >= 0) & (b >= 0)
-        B.index_put_((a[m], b[m]), H[m], accumulate=True)
-    for a, g in ((fi, vi), (fj, vj)):
-        m = a >= 0
-        v.index_put_((a[m],), g[m], accumulate=True)
+    # block sums by one-hot matrix products (fast, and deterministic on every device)
+    pairs = torch.cat([fi * P + fi, fi * P + fj, fj * P + fi, fj * P + fj])
+    okp = torch.cat([(fi >= 0) & (fi >= 0), (fi >= 0) & (fj >= 0), (fj >= 0) & (fi >= 0), (fj >= 0) & (fj >= 0)])
+    Hs = torch.cat([Hii, Hij, Hij.transpose(-1, -2), Hjj])
+    B = _scatter_sum(Hs[okp].reshape(-1, 36), pairs[okp], P * P).reshape(P, P, 6, 6)
+    okv = torch.cat([fi >= 0, fj >= 0])
+    v = _scatter_sum(torch.cat([vi, vj])[okv], torch.cat([fi, fj])[okv], P)
 
     # depth diagonal and pose-depth blocks (the depth of an edge is its source frame's)
     ki = kidx[ii]
-    Ce = (Jd * Jd * W).sum(-1).reshape(-1, hw)
-    we = (Jd * W * r).sum(-1).reshape(-1, hw)
-    C = torch.zeros(K, hw, dtype=dt, device=dev).index_add_(0, ki, Ce)
-    wv = torch.zeros(K, hw, dtype=dt, device=dev).index_add_(0, ki, we)
+    Jd2 = Jd.reshape(E_, -1, 1)
+    Ce = (Jd2 * Jd2 * W2).reshape(E_, hw, 2).sum(-1)
+    we = (Jd2 * W2 * r2).reshape(E_, hw, 2).sum(-1)
+    C = _scatter_sum(Ce, ki, K)
+    wv = _scatter_sum(we, ki, K)
     if disp_prior is not None and params.prior_weight > 0:
         pr = disp_prior[kframes].reshape(K, hw).to(dt)
         has = (pr > 0).to(dt) * params.prior_weight
@@ -130,22 +131,26 @@ def assemble(
     C = C + params.disp_damping
     if eta is not None:
         C = C + eta[kframes].reshape(K, hw).to(dt)
-    WJd = (W * Jd)[..., None]
-    Ei = (WJi * Jd[..., None]).sum(-2).reshape(-1, hw, 6)  # sum over the 2 residual rows
-    Ej = (WJj * Jd[..., None]).sum(-2).reshape(-1, hw, 6)
-    del WJd
+    Ei = (WJi * Jd2).reshape(E_, hw, 2, 6).sum(2)  # sum over the 2 residual rows of a cell
+    Ej = (WJj * Jd2).reshape(E_, hw, 2, 6).sum(2)
     keys = torch.cat([fi * K + ki, fj * K + ki])
     vals = torch.cat([Ei, Ej])
     m = torch.cat([fi >= 0, fj >= 0])
     keys, vals = keys[m], vals[m]
     if keys.numel():
         uniq, inv = torch.unique(keys, return_inverse=True)
-        Eb = torch.zeros(uniq.numel(), hw, 6, dtype=dt, device=dev).index_add_(0, inv, vals)
+        Eb = _scatter_sum(vals.reshape(vals.shape[0], -1), inv, uniq.numel()).reshape(-1, hw, 6)
     else:
         uniq = keys
         Eb = torch.zeros(0, hw, 6, dtype=dt, device=dev)
     eq = NormalEquations(B=B, v=v, C=C, w=wv, E=Eb, E_pose=uniq // max(K, 1), E_depth=uniq % max(K, 1))
     return eq, free, kframes, fidx, kidx
+
+
+def _scatter_sum(values: Tensor, index: Tensor, n: int) -> Tensor:
+    """``out[k] = sum of values[index == k]``: ``values [R, ...]``, ``index [R]`` -> ``[n, ...]`` (a one-hot matmul)."""
+    onehot = (index[None, :] == torch.arange(n, device=index.device)[:, None]).to(values.dtype)
+    return (onehot @ values.reshape(values.shape[0], -1)).reshape((n,) + values.shape[1:])
 
 
 def damp_pose_block(B: Tensor, lm: float, ep: float) -> Tensor:
@@ -195,10 +200,9 @@ def schur_solve(eq: NormalEquations, lm: float, ep: float, motion_only: bool = F
         for s in range(0, p1.numel(), chunk):
             a, b = p1[s : s + chunk], p2[s : s + chunk]
             blk = torch.bmm(EQ[a].transpose(1, 2), eq.E[b])  # [n, 6, 6]
-            S.index_put_((eq.E_pose[a], eq.E_pose[b]), -blk, accumulate=True)
-        rhs = eq.v.clone()
-        corr = torch.einsum("mcx,mc->mx", EQ, eq.w[eq.E_depth])
-        rhs.index_put_((eq.E_pose,), -corr, accumulate=True)
+            S = S - _scatter_sum(blk, eq.E_pose[a] * P + eq.E_pose[b], P * P).reshape(P, P, 6, 6)
+        corr = torch.bmm(EQ.transpose(1, 2), eq.w[eq.E_depth][..., None])[..., 0]  # [M, 6]
+        rhs = eq.v - _scatter_sum(corr, eq.E_pose, P)
     else:
         rhs = eq.v
     if P:
@@ -209,8 +213,8 @@ def schur_solve(eq: NormalEquations, lm: float, ep: float, motion_only: bool = F
     # back-substitution: dz = C^-1 (w - E^T dx)
     back = eq.w.clone()
     if eq.E.shape[0] and P:
-        etdx = torch.einsum("mcx,mx->mc", eq.E, dx[eq.E_pose])
-        back.index_add_(0, eq.E_depth, -etdx)
+        etdx = torch.bmm(eq.E, dx[eq.E_pose][..., None])[..., 0]  # [M, hw]
+        back = back - _scatter_sum(etdx, eq.E_depth, back.shape[0])
     dz = Q * back
     return dx, dz
 
