@@ -166,3 +166,13 @@ def test_gsplat_bridge_conventions_with_a_fake_gsplat(monkeypatch):
     a = render_gsplat(**scene, camera=cam, world_to_camera=T_cw, background=bg, near=0.01, sh_degree=3, colors=cols)
     b = render_tensors(**scene, camera=cam, world_to_camera=T_cw, background=bg, backend="torch", colors=cols)
     assert torch.allclose(a.color, b.color, atol=1e-5)
+
+
+def test_bad_settings_name_the_config_key():
+    gm, T = _map(), _pose()
+    with pytest.raises(ValueError, match="render.sh_degree"):
+        render(gm, CAM, T, backend="torch", sh_degree=4)
+    with pytest.raises(ValueError, match="render.near"):
+        render(gm, CAM, T, backend="torch", near=0.0)
+    with pytest.raises(ValueError, match="4, 4"):
+        render(gm, CAM, T[:3], backend="torch")

@@ -139,7 +139,19 @@ def render_tensors(
         background = torch.zeros(3, dtype=dtype, device=device)
     background = torch.as_tensor(background, dtype=dtype, device=device)
     world_to_camera = world_to_camera.to(device=device, dtype=dtype)
+    if not 0 <= int(sh_degree) <= 3:
+        raise ValueError(f"render: sh_degree must be 0..3, got {sh_degree} (config key render.sh_degree)")
+    if not near > 0:
+        raise ValueError(f"render: near must be > 0 metres, got {near} (config key render.near)")
     used = resolve_backend(backend, device)
+    if used == "cpu" and device.type != "cpu":
+        raise ValueError(f"render backend 'cpu' needs CPU tensors, got device {device} (config key render.backend)")
+    if n == 0:
+        H, W = camera.height, camera.width
+        color = background[:, None, None].expand(3, H, W).clone()
+        zero = torch.zeros(H, W, dtype=dtype, device=device)
+        radii = torch.zeros(0, dtype=torch.int32, device=device)
+        return RenderOutput(color, zero, zero.clone(), radii, radii > 0, means[:, :2], zero.clone(), used)
 
     if used == "gsplat":
         from dgslam.render.gsplat_backend import render_gsplat
@@ -156,11 +168,6 @@ def render_tensors(
     means2d = proj.means2d
     if means2d.requires_grad:
         means2d.retain_grad()
-    if n == 0:
-        H, W = camera.height, camera.width
-        color = background[:, None, None].expand(3, H, W).clone()
-        zero = torch.zeros(H, W, dtype=dtype, device=device)
-        return RenderOutput(color, zero, zero.clone(), proj.radii, proj.visible, means2d, zero.clone(), used)
     color, depth_sum, alpha = rasterize(
         means2d, proj.conics, colors, opacities, proj.depths, proj.radii, camera.width, camera.height, background,
         backend=used,
