@@ -489,3 +489,16 @@ def test_bad_preset_values_name_the_key(override, key):
 def test_preset_relative_path_from_elsewhere(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert load_preset("configs/synthetic/balloon.yaml").name == "balloon"
+
+
+def test_room_looks_the_same_in_every_preset():
+    """Static surfaces away from chairs get the same colour whatever moves in the preset (and whatever the seed)."""
+    worlds = [build_world(load_preset(p, ["sensor.width=64", "sensor.height=48", f"seed={s}"])) for p, s in (("static", 0), ("crowd", 3), ("balloon", 5))]
+    rng = np.random.default_rng(0)
+    pts = np.stack([rng.uniform(0.5, 5.5, 400), np.full(400, 5.0), rng.uniform(2.4, 2.9, 400)], 1).astype(np.float32)  # back wall, above the shelf
+    cols = []
+    for w in worlds:
+        mat = w.static.material[w.static.obj == w.static.names.index("wall_y1")][0]
+        cols.append(w.renderer.texture.albedo(pts, np.full(400, mat), w.renderer.materials))
+    np.testing.assert_array_equal(cols[0], cols[1])
+    np.testing.assert_array_equal(cols[0], cols[2])

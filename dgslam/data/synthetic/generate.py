@@ -39,7 +39,7 @@ from dgslam.geometry.camera import Intrinsics
 from dgslam.geometry.se3 import rotmat_to_quat
 from dgslam.utils.io import write_bytes_atomic, write_json_atomic, write_text_atomic
 
-GENERATOR_VERSION = "1.1"  # bump whenever the files written for a given preset + seed change (it keys the cache)
+GENERATOR_VERSION = "1.2"  # bump whenever the files written for a given preset + seed change (it keys the cache)
 PRESET_DIR = Path(__file__).resolve().parents[3] / "configs" / "synthetic"
 TUM_FR3 = Intrinsics(fx=535.4, fy=539.2, cx=320.1, cy=247.6, width=640, height=480)
 
@@ -160,12 +160,14 @@ def build_world(cfg: SyntheticPreset) -> World:
     n = cfg.num_frames
     times = cfg.sensor.t0 + np.arange(n) / cfg.sensor.fps
     duration = float(times[-1] - times[0])
+    # the room's colours come from their own random stream, so the room looks the same in every preset
     mats = MaterialTable(np.random.default_rng([cfg.room.scene_seed, 11]))
+    actor_mats = mats.fork(np.random.default_rng([cfg.room.scene_seed, 12]))
     actor_rng = np.random.default_rng([cfg.seed, _RNG_ACTORS])
-    people = [Person(p, mats, duration, actor_rng) for p in cfg.people]
+    people = [Person(p, actor_mats, duration, actor_rng) for p in cfg.people]
     actors = [(KIND_PERSON, p) for p in people]
-    actors += [(KIND_BALLOON, Balloon(b, mats, duration, actor_rng)) for b in cfg.balloons]
-    actors += [(KIND_BOX, MovingBox(b, mats, duration, actor_rng)) for b in cfg.boxes]
+    actors += [(KIND_BALLOON, Balloon(b, actor_mats, duration, actor_rng)) for b in cfg.balloons]
+    actors += [(KIND_BOX, MovingBox(b, actor_mats, duration, actor_rng)) for b in cfg.boxes]
     chairs = [c for c in (p.chair() for p in people) if c is not None]
     static = build_room(cfg.room, chairs, mats)
     texture = SolidTexture(cfg.room.scene_seed, cfg.room.texture_scale)

@@ -9,9 +9,13 @@ from dgslam.data.synthetic.texture import PATTERN_NOISE, Materials
 class MaterialTable:
     """Collects material rows; :meth:`arrays` freezes them into :class:`Materials`."""
 
-    def __init__(self, rng: np.random.Generator):
+    def __init__(self, rng: np.random.Generator, rows: list | None = None):
         self.rng = rng
-        self.rows: list[tuple] = []
+        self.rows: list[tuple] = [] if rows is None else rows
+
+    def fork(self, rng: np.random.Generator) -> "MaterialTable":
+        """A view that adds to the same rows but draws its jitter from ``rng`` (separate random streams)."""
+        return MaterialTable(rng, self.rows)
 
     def add(self, base, second=None, contrast: float = 0.35, freq: float = 1.0, pattern: int = PATTERN_NOISE, jitter: float = 0.06) -> int:
         """Add a material (RGB in [0, 1], colours jittered by ``jitter``) and return its id."""
