@@ -69,6 +69,7 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
     affine_ridge: 0.01  # ridge on the slopes of the per-cell affine flow fit (pixels^-2 per unit weight)
     reflow_cells: 1.0  # 1/8-grid px; recompute a cached pair when the induced coords moved this far (median) from those its flow started from
     max_reflows: 1  # times a pair's flow may be recomputed from newer induced coords
+    retry_zero_below: 0.25  # mean cell weight in [0, 1] below which a pair is also flowed from zero motion (the better kept); 0 = never
   filter_thresh: 12.0  # working-res pixels; a frame becomes a keyframe candidate when its mean flow to the last keyframe exceeds this
   keyframe_thresh: 2.0  # 1/8-grid pixels; the second-newest keyframe is removed when its flow distance to the one before is below this
   beta: 0.3  # weight of the full flow vs the translation-only flow in the flow distance (DROID's beta)

@@ -280,3 +280,23 @@ def test_flow_eval_ground_truth_matches_the_plane_homography():
     ga, gb = a[0], b[0]
     inside = (truth[..., 0] > 1) & (truth[..., 0] < W // 8 - 2) & (truth[..., 1] > 1) & (truth[..., 1] < H // 8 - 2)
     assert patch_residual(ga, gb, truth)[inside].mean() < 0.3 * patch_residual(ga, gb, truth + 0.25)[inside].mean()
+
+
+def test_bad_start_falls_back_to_zero_motion():
+    scene = plane_scene(*MOTION)
+    truth = true_cells(scene[4])
+    # a pose guess with a wrong roll of 25 degrees about the image centre (tens of px off, non-uniform)
+    g = grid()
+    c = torch.tensor([(W // 8 - 1) / 2, (H // 8 - 1) / 2])
+    ang = math.radians(25.0)
+    Rz = torch.tensor([[math.cos(ang), -math.sin(ang)], [math.sin(ang), math.cos(ang)]])
+    wrong = (g - c) @ Rz.T + c
+    cfg = FrontendConfig()
+    cfg.classical.init_smooth_cells = 0.0
+    cfg.classical.retry_zero_below = 0.0
+    stuck = run(ClassicalUpdate(cfg, torch.device("cpu")), scene, wrong)
+    rescued = run(ClassicalUpdate(FrontendConfig(), torch.device("cpu")), scene, wrong)
+    cover = lambda r: (r.weight[0].min(-1).values > 0.5).float().mean()
+    assert cover(rescued) > 0.6 and cover(rescued) > 2 * cover(stuck)
+    good = rescued.weight[0].min(-1).values > 0.5
+    assert (rescued.target[0] - truth).norm(dim=-1)[good].median() < 0.03

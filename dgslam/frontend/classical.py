@@ -345,19 +345,31 @@ class ClassicalUpdate:
         fa, fb = self._frame(a), self._frame(b)
         if fa["shape"] != fb["shape"]:
             raise ValueError(f"frames {a} and {b} differ in size: {fa['shape']} vs {fb['shape']}")
+        t_ab, t_ba = self._flows(a, b, init_ab, init_ba)
+        c_ab, c_ba = self._cells(a, b, t_ab, t_ba), self._cells(b, a, t_ba, t_ab)
+        score = 0.5 * float(c_ab["weight"].mean() + c_ba["weight"].mean())
+        if init_ab is not None and score < self.cfg.retry_zero_below:
+            # a poor start (a wrong pose guess) can hide the match that DIS finds from zero motion
+            z_ab, z_ba = self._flows(a, b, None, None)
+            d_ab, d_ba = self._cells(a, b, z_ab, z_ba), self._cells(b, a, z_ba, z_ab)
+            if 0.5 * float(d_ab["weight"].mean() + d_ba["weight"].mean()) > score:
+                c_ab, c_ba = d_ab, d_ba
+        self._pairs[(a, b)] = {**c_ab, "reflows": reflows, "start": start_ab}
+        if (b, a) not in self._pairs or reflows > 0 or start_ba is not None:
+            self._pairs[(b, a)] = {**c_ba, "reflows": reflows, "start": start_ba}
+
+    def _flows(self, a: int, b: int, init_ab: Optional[np.ndarray], init_ba: Optional[np.ndarray]) -> tuple[Tensor, Tensor]:
+        """Pixel flows a->b and b->a, each [2, Hs, Ws] (flow-res px) on the operator's device."""
+        fa, fb = self._frames[a], self._frames[b]
         f_ab = self._flow(fa["u8"], fb["u8"], init_ab)
-        if init_ba is None:  # backward init: the forward flow, negated, at its target (one fixed-point step)
+        if init_ba is None and init_ab is not None:  # backward start: the forward flow, negated, at its target
             t = torch.from_numpy(f_ab).permute(2, 0, 1).to(self.device)
             Hs, Ws = t.shape[1:]
             ys, xs = torch.meshgrid(torch.arange(Hs, device=self.device), torch.arange(Ws, device=self.device), indexing="ij")
             back = -sample(t, torch.stack([xs - t[0], ys - t[1]], -1))
             init_ba = back.permute(1, 2, 0).cpu().numpy()
         f_ba = self._flow(fb["u8"], fa["u8"], init_ba)
-        t_ab = torch.from_numpy(f_ab).permute(2, 0, 1).to(self.device)
-        t_ba = torch.from_numpy(f_ba).permute(2, 0, 1).to(self.device)
-        self._pairs[(a, b)] = {**self._cells(a, b, t_ab, t_ba), "reflows": reflows, "start": start_ab}
-        if (b, a) not in self._pairs or reflows > 0 or start_ba is not None:
-            self._pairs[(b, a)] = {**self._cells(b, a, t_ba, t_ab), "reflows": reflows, "start": start_ba}
+        return torch.from_numpy(f_ab).permute(2, 0, 1).to(self.device), torch.from_numpy(f_ba).permute(2, 0, 1).to(self.device)
 
     def _stale(self, cached: dict, coords: Tensor, valid: Tensor) -> bool:
         """Recompute a cached pair? When the induced coords moved more than ``reflow_cells`` (median
