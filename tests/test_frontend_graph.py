@@ -1,0 +1,72 @@
+"""Factor-graph bookkeeping: DROID-style edge proposal, retirement to inactive edges, mask weighting."""
+import torch
+
+from dgslam.frontend.factor_graph import (
+    EdgeData,
+    FactorGraph,
+    depth_to_cell_disparity,
+    mask_to_cells,
+    masked_weight,
+    select_proximity_edges,
+)
+
+
+def test_neighbour_edges_only_when_nothing_is_close():
+    t = 8
+    dist = torch.full((3, t), float("inf"))
+    es = select_proximity_edges(t, 5, 0, dist, [], radius=1, nms=1, thresh=10.0, max_factors=100)
+    want = set()
+    for i in range(5, 8):
+        for j in range(i - 2, i):
+            want |= {(i, j), (j, i)}
+    assert set(es) == want
+
+
+def test_proximity_edges_by_increasing_distance_and_capped():
+    t = 10
+    dist = torch.arange(3 * t, dtype=torch.float64).reshape(3, t) * 0.1  # smaller = older targets of the first source
+    es = select_proximity_edges(t, 7, 0, dist, [], radius=1, nms=0, thresh=100.0, max_factors=12)
+    prox = [e for e in es if abs(e[0] - e[1]) > 2]
+    assert prox[0] == (7, 0) and prox[1] == (0, 7)  # the smallest distance comes first
+    assert len(es) <= 12 + 2
+    # a threshold below every distance adds no proximity edge
+    es2 = select_proximity_edges(t, 7, 0, dist + 50, [], radius=1, nms=0, thresh=10.0, max_factors=12)
+    assert all(abs(i - j) <= 2 for i, j in es2)
+    # deterministic
+    assert es == select_proximity_edges(t, 7, 0, dist, [], radius=1, nms=0, thresh=100.0, max_factors=12)
+
+
+def test_graph_retires_oldest_to_inactive_and_removes_frames():
+    g = FactorGraph(max_factors=4, max_age=3, device=torch.device("cpu"))
+    dropped = []
+    g.add([(0, 1), (1, 0), (1, 2), (2, 1)], lambda i, j: dropped.extend(zip(i.tolist(), j.tolist())), remove_old=True)
+    g.age[:2] = 5  # the first two are old
+    g.last = EdgeData(g.ii.clone(), g.jj.clone(), torch.arange(4.0)[:, None, None, None].expand(4, 2, 2, 2),
+                      torch.ones(4, 2, 2, 2))
+    g.add([(2, 3), (3, 2)], lambda i, j: dropped.extend(zip(i.tolist(), j.tolist())), remove_old=True)
+    assert len(g) == 4 and set(dropped) == {(0, 1), (1, 0)}
+    assert set(zip(g.ii_inac.tolist(), g.jj_inac.tolist())) == {(0, 1), (1, 0)}
+    assert torch.equal(g.target_inac[:, 0, 0, 0], torch.tensor([0.0, 1.0]))
+    assert g.inactive_within({0, 1}).all() and not g.inactive_within({1, 2}).any()
+    g.remove_frame(1, lambda i, j: None)
+    assert set(zip(g.ii.tolist(), g.jj.tolist())) == {(2, 3), (3, 2)} and g.ii_inac.numel() == 0
+
+
+def test_masks_and_depths_on_the_grid():
+    m = torch.ones(16, 24)
+    m[0:8, 0:4] = 0  # half of cell (0, 0) dynamic
+    m[8:16, 8:16] = 0  # cell (1, 1) dynamic
+    cells = mask_to_cells(m, min_static=0.6, erode_cells=0)
+    assert cells.shape == (2, 3)
+    assert cells[0, 0] == 0 and cells[1, 1] == 0 and cells[0, 2] == 1
+    assert mask_to_cells(m, min_static=0.4, erode_cells=0)[0, 0] == 0.5
+    assert mask_to_cells(m, 0.6, erode_cells=1).max() == 0  # 2 x 3 grid: every cell neighbours a dynamic one
+    w = torch.ones(1, 2, 3, 2)
+    out = masked_weight(w, cells[None].double(), torch.tensor([0]))
+    assert torch.equal(out[0, ..., 0], cells.double())
+    d = torch.full((16, 24), 2.0)
+    d[0:8, 8:16] = 0  # no readings
+    d[8:16, 16:20] = 4.0  # a depth edge inside the cell
+    prior, init = depth_to_cell_disparity(d, 0.5, 0.1, 0.1)
+    assert prior[0, 0] == 0.5 and prior[0, 1] == 0 and init[0, 1] == 0
+    assert prior[1, 2] == 0 and abs(float(init[1, 2]) - 0.375) < 1e-6
