@@ -1,0 +1,121 @@
+"""Side-by-side SLAM benchmark: variants x sequences, each run in its own process (clean peak memory).
+
+Variants (config overrides on top of a sequence's SLAM config):
+
+* ``full``: DG-SLAM as configured;
+* ``no_masks``: no motion mask (depth warp and semantic prior off), the static-scene assumption of SplaTAM/MonoGS;
+* ``coarse_only``: the front end's poses alone (no fine tracking), DROID-style VO;
+* ``fine_only``: a constant-velocity start refined by Gaussian tracking alone (no front end).
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+from dgslam.config import parse_override
+
+VARIANTS: dict[str, list[str]] = {
+    "full": [],
+    "no_masks": ["masks.use_depth_warp=false", "masks.use_semantic=false"],
+    "coarse_only": ["tracking.enabled=false"],
+    "fine_only": ["frontend.enabled=false"],
+}
+SLAM_SECTIONS = ("seed", "device", "data", "masks", "frontend", "tracking", "mapping", "render", "eval", "output")
+ROOT = Path(__file__).resolve().parents[2]
+# the working resolution of every benchmark run (as configs/synthetic_slam/synthetic.yaml): front end at 320x240,
+# Gaussian map and fine tracking at 160x120
+TUM_OVERRIDES = ["data.dataset=tum", "data.root=/", "data.resize=[320, 240]", "mapping.downscale=2", "tracking.downscale=2"]
+
+
+def split_sets(sets: list[str]) -> tuple[list[str], list[str]]:
+    """``--set`` items -> (SLAM config overrides, generator overrides). ``seed=N`` is the generator's seed."""
+    slam, gen = [], []
+    for s in sets:
+        parts, _ = parse_override(s)
+        if parts == ["seed"]:
+            slam.append("data.synthetic_seed=" + s.split("=", 1)[1])
+        elif parts[0] in SLAM_SECTIONS:
+            slam.append(s)
+        else:
+            gen.append(s)
+    return slam, gen
+
+
+def synthetic_job(preset: str, frames: int, slam_sets: list[str], gen_sets: list[str]) -> tuple[str, Path, list[str]]:
+    cfg = ROOT / "configs" / "synthetic_slam" / f"{preset}.yaml"
+    if not cfg.is_file():
+        raise FileNotFoundError(f"no SLAM config for preset {preset!r}: {cfg}")
+    ov = [f"data.synthetic_frames={frames}"] if frames > 0 else []
+    if gen_sets:
+        ov.append("data.synthetic_overrides=[" + ", ".join(gen_sets) + "]")
+    return f"synthetic/{preset}", cfg, ov + slam_sets
+
+
+def tum_job(path: str, camera: Optional[str], frames: int, slam_sets: list[str]) -> tuple[str, Path, list[str]]:
+    from dgslam.data.cameras import camera_from_name
+
+    p = Path(path).resolve()
+    if not p.is_dir():
+        raise FileNotFoundError(f"--tum {path}: not a folder")
+    cam = camera or camera_from_name(p)
+    if cam is None:
+        raise ValueError(f"--tum {path}: cannot tell the camera from the path; pass --camera fr1|fr2|fr3|FX,FY,CX,CY")
+    ov = TUM_OVERRIDES + [f"data.sequence={p}", f"data.camera='{cam}'"]
+    if (p / "semantic_mask").is_dir():  # a binary precomputed prior named like the colour frames
+        ov += ["masks.semantic.provider=precomputed", "masks.semantic.folder=semantic_mask", "masks.semantic.format=binary"]
+    else:
+        ov += ["masks.semantic.provider=none"]
+    if frames > 0:
+        ov.append(f"data.end={frames}")
+    return f"tum/{p.name}", ROOT / "configs" / "base.yaml", ov + slam_sets
+
+
+def run_one(variant: str, sequence: str, config: Path, overrides: list[str], out_dir: Path, timeout: float) -> dict:
+    """One run of ``scripts/run_slam.py`` in a subprocess -> a benchmark row."""
+    out = out_dir / variant / sequence.replace("/", "_")
+    cmd = [sys.executable, str(ROOT / "scripts" / "run_slam.py"), str(config), *overrides, *VARIANTS[variant],
+           "--out", str(out), "--no-progress"]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=dict(os.environ))
+    wall = time.perf_counter() - t0
+    row = {"variant": variant, "sequence": sequence, "ate_rmse_m": None, "acc_cm": None, "comp_cm": None,
+           "comp_ratio": None, "psnr": None, "fps": None, "peak_mb": None, "frames": None, "wall_s": wall,
+           "out": str(out), "command": " ".join(cmd)}
+    mpath = out / "metrics.json"
+    if mpath.is_file():
+        m = json.loads(mpath.read_text())
+        rec = m.get("recon") or {}
+        row.update(ate_rmse_m=m.get("ate_rmse_m"), acc_cm=rec.get("acc_cm"), comp_cm=rec.get("comp_cm"),
+                   comp_ratio=rec.get("comp_ratio"), psnr=m.get("psnr"), fps=m.get("fps"), peak_mb=m.get("peak_mb"),
+                   frames=m.get("frames"), keyframes=m.get("keyframes"), status=m.get("status"))
+    if proc.returncode != 0:
+        row["status"] = "failed"
+        row["error"] = (proc.stderr or proc.stdout)[-2000:]
+    return row
+
+
+def fmt(v, spec):
+    return "-" if v is None else format(v, spec)
+
+
+def table(rows: list[dict]) -> str:
+    """Markdown table with, per sequence, each variant's ATE as a ratio to ``full``."""
+    full = {r["sequence"]: r["ate_rmse_m"] for r in rows if r["variant"] == "full"}
+    head = ("| variant | sequence | frames | ATE RMSE (cm) | ATE / full | acc (cm) | comp (cm) | comp ratio (%) | "
+            "PSNR (dB) | fps | peak MB |")
+    lines = [head, "|" + "---|" * 11]
+    for r in rows:
+        f = full.get(r["sequence"])
+        ratio = r["ate_rmse_m"] / f if (f and r["ate_rmse_m"] is not None) else None
+        lines.append(
+            f"| {r['variant']} | {r['sequence']} | {fmt(r['frames'], 'd')} | "
+            f"{fmt(None if r['ate_rmse_m'] is None else r['ate_rmse_m'] * 100, '.2f')} | {fmt(ratio, '.2f')} | "
+            f"{fmt(r['acc_cm'], '.2f')} | {fmt(r['comp_cm'], '.2f')} | {fmt(r['comp_ratio'], '.1f')} | "
+            f"{fmt(r['psnr'], '.2f')} | {fmt(r['fps'], '.2f')} | {fmt(r['peak_mb'], '.0f')} |"
+        )
+    return "\n".join(lines)

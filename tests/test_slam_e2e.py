@@ -1,0 +1,77 @@
+"""End to end: DG-SLAM on a tiny synthetic sequence writes every output with a bounded ATE, and its result does not
+depend on the loader's ground truth (which the pipeline never receives)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from dgslam.data import load_sequence
+from dgslam.data.frame import Frame, GroundTruth
+from dgslam.slam.run import load_run_config, run_from_config
+
+TINY = [
+    "data.synthetic_frames=16",
+    "data.resize=null",
+    "data.synthetic_overrides=[sensor.width=160, sensor.height=120]",
+    "mapping.iters=4",
+    "tracking.iters=5",
+    "output.save_every=5",
+    "frontend.filter_thresh=4.0",  # working-res pixels: at 160x120 the default admits too few keyframes
+]
+
+
+def _cfg(tmp_path, name):
+    ov = TINY + [f"data.cache_dir={tmp_path.parent / 'synthetic_cache'}"]
+    return load_run_config("configs/synthetic_slam/walking_xyz.yaml", ov, out=str(tmp_path / name))
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("slam")
+    cfg = _cfg(base, "run")
+    m = run_from_config(cfg, progress=False)
+    # the same run with the loader's ground truth replaced by garbage
+    cfg2 = _cfg(base, "garbage")
+    seq = load_sequence(cfg2.data)
+    rng = np.random.default_rng(0)
+    poses = rng.normal(size=seq.ground_truth.poses.shape) * 100.0
+    seq.ground_truth = GroundTruth(seq.ground_truth.timestamps, poses, seq.ground_truth.valid)
+    m2 = run_from_config(cfg2, progress=False, sequence=seq)
+    return cfg, m, cfg2, m2
+
+
+def test_every_output_is_written(runs):
+    cfg, m, _, _ = runs
+    out = __import__("pathlib").Path(cfg.output.dir)
+    for name in ("config.yaml", "log.txt", "metrics.json", "traj_est.txt", "traj_keyframes.txt", "map.ply", "mesh.ply"):
+        assert (out / name).is_file(), name
+    assert list((out / "keyframes").glob("*_render.png")) and list((out / "preview").glob("*.png"))
+    lines = [ln for ln in (out / "traj_est.txt").read_text().splitlines() if ln and not ln.startswith("#")]
+    assert len(lines) == 16  # every frame
+    disk = json.loads((out / "metrics.json").read_text())
+    assert disk["status"] == "done" and disk["frames"] == 16 and disk["keyframes"] >= 2
+    assert disk["num_gaussians"] > 100
+    for key in ("ate_rmse_m", "psnr", "recon", "fps", "peak_mb"):
+        assert disk.get(key) is not None, key
+
+
+def test_ate_is_bounded(runs):
+    _, m, _, _ = runs
+    assert m["ate_rmse_m"] < 0.05, m["ate_rmse_m"]
+
+
+def test_ground_truth_garbage_does_not_change_the_result(runs):
+    cfg, _, cfg2, m2 = runs
+    a = (__import__("pathlib").Path(cfg.output.dir) / "traj_est.txt").read_bytes()
+    b = (__import__("pathlib").Path(cfg2.output.dir) / "traj_est.txt").read_bytes()
+    assert a == b
+    assert m2["ate_rmse_m"] > 1.0  # the garbage only shows in the evaluation
+
+
+def test_frames_carry_no_ground_truth():
+    import dataclasses
+
+    names = {f.name for f in dataclasses.fields(Frame)}
+    assert not names & {"pose", "gt_pose", "ground_truth", "T_wc"}
