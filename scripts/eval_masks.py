@@ -63,7 +63,8 @@ def main() -> int:
     ap.add_argument("--grid-frames", type=int, default=2, help="grid rows per preset (evenly spread keyframes)")
     ap.add_argument("--set", action="append", default=[], metavar="key=value", help="generator override (repeatable), e.g. seed=3")
     ap.add_argument("--seed", type=int, default=0, help="generator seed")
-    ap.add_argument("--frames", type=int, default=-1, help="frames per sequence; -1 = the preset's count")
+    ap.add_argument("--frames", type=int, default=-1, help="frames the generator makes per preset; -1 = the preset's count")
+    ap.add_argument("--max-frames", type=int, default=-1, help="score only the first N frames of each sequence (no regeneration); -1 = all")
     ap.add_argument("--kf-stride", type=int, default=5, help="frames between keyframes (30 Hz: 5 = 6 keyframes/s)")
     ap.add_argument("--cache-dir", default="~/.cache/dgslam", help="synthetic sequence cache")
     ap.add_argument("--seq", action="append", default=[], type=Path, help="also score this TUM-layout folder (needs dynamic_mask/)")
@@ -97,7 +98,7 @@ def main() -> int:
 
     rows, samples, titles, prior_rows = [], [], [], []
     for name, folder in sequences:
-        seq = TUMSequence(folder, end=args.frames if args.frames > 0 else -1)
+        seq = TUMSequence(folder, end=args.max_frames if args.max_frames > 0 else -1)
         if seq.ground_truth is None:
             raise SystemExit(f"{folder}: no groundtruth.txt")
         provider = make_semantic_provider(cfg.masks.semantic, folder)
