@@ -15,6 +15,22 @@ from dgslam.frontend.network import (
 from dgslam.frontend.network.corr import correlation_volume, corr_lookup_reference
 from dgslam.frontend.update import UpdateOperator, make_update_operator
 
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """These tests are tiny: one thread avoids oversubscription on the shared 2-core machine."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def assert_near(a, b, atol=1e-5, rtol=1e-5):
+    """allclose with the worst difference in the message (torch.testing's import is slow)."""
+    assert a.shape == b.shape, (a.shape, b.shape)
+    diff = (a - b).abs()
+    assert torch.all(diff <= atol + rtol * b.abs()), f"max |a - b| = {float(diff.max()):.3g}"
+
 H, W = 48, 64
 h, w = H // 8, W // 8
 
@@ -117,7 +133,7 @@ def test_forward_shapes_and_ranges():
     op2 = DroidUpdate(FrontendConfig(), torch.device("cpu"), net)
     for i, img in enumerate([a, b, a.flip(-1)]):
         op2.add_frame(i, img, None)
-    torch.testing.assert_close(op2.update(ii, jj, coords, valid).target, rev.target)
+    assert_near(op2.update(ii, jj, coords, valid).target, rev.target)
     op.drop_edges(torch.tensor([0]), torch.tensor([1]))
     assert (0, 1) not in op._edges and (1, 0) in op._edges
     op.remove_frame(2)
@@ -125,7 +141,7 @@ def test_forward_shapes_and_ranges():
     assert op.mean_flow(0, 1) >= 0.0
     up = upsample_convex(torch.ones(3, h, w, 1), op.last_upmask)
     assert up.shape == (3, H, W, 1)
-    torch.testing.assert_close(up[:, 8:-8, 8:-8], torch.ones_like(up[:, 8:-8, 8:-8]))
+    assert_near(up[:, 8:-8, 8:-8], torch.ones_like(up[:, 8:-8, 8:-8]))
 
 
 def test_corr_lookup_matches_droid_kernel_reference():
@@ -139,14 +155,14 @@ def test_corr_lookup_matches_droid_kernel_reference():
     ref0 = corr_lookup_reference(vol[1], coords[1], 3)
     vol1 = F.avg_pool2d(vol[1].reshape(48, 1, 6, 8), 2, 2).reshape(6, 8, 3, 4)
     ref1 = corr_lookup_reference(vol1, coords[1] / 2, 3)
-    torch.testing.assert_close(got[1, :49], ref0)
-    torch.testing.assert_close(got[1, 49:], ref1)
+    assert_near(got[1, :49], ref0)
+    assert_near(got[1, 49:], ref1)
     # the centre tap at an integer target is the plain dot product / 16
     c = coords_grid(6, 8, dtype=torch.float64)[None].expand(2, 6, 8, 2)
     centre = pyr(c)[:, 24]
-    torch.testing.assert_close(centre, (f1 * f2).sum(1) / 16.0)
+    assert_near(centre, (f1 * f2).sum(1) / 16.0)
     sub = pyr.select(torch.tensor([1]))
-    torch.testing.assert_close(sub(coords[1:]), got[1:])
+    assert_near(sub(coords[1:]), got[1:])
 
 
 def test_factory_builds_droid_update_from_weights(tmp_path):

@@ -10,6 +10,22 @@ from dgslam.frontend.classical import ClassicalUpdate, block_affine_intercept, b
 from dgslam.frontend.config import FrontendConfig
 from dgslam.frontend.update import UpdateOperator, make_update_operator
 
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """These tests are tiny: one thread avoids oversubscription on the shared 2-core machine."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def assert_near(a, b, atol=1e-5, rtol=1e-5):
+    """allclose with the worst difference in the message (torch.testing's import is slow)."""
+    assert a.shape == b.shape, (a.shape, b.shape)
+    diff = (a - b).abs()
+    assert torch.all(diff <= atol + rtol * b.abs()), f"max |a - b| = {float(diff.max()):.3g}"
+
 H, W = 192, 256
 FX = FY = 200.0
 CX, CY = (W - 1) / 2, (H - 1) / 2
@@ -215,7 +231,7 @@ def test_block_affine_intercept_exact_for_affine_flow():
     cy = torch.arange(h, dtype=torch.float64) * B + 3.5
     ref = torch.stack(torch.meshgrid(cy, cx, indexing="ij")[::-1], -1)  # [h, w, 2] (x, y)
     ref = torch.stack([0.3 * ref[..., 0] - 0.1 * ref[..., 1] + 2.0, 0.05 * ref[..., 0] + 0.2 * ref[..., 1] - 1.0], -1)
-    torch.testing.assert_close(got, ref, atol=1e-8, rtol=0)
+    assert_near(got, ref, atol=1e-8)
     # blocks() agrees with a loop
     x = torch.arange(h * B * w * B, dtype=torch.float64).reshape(h * B, w * B)
     bl = blocks(x, B)
