@@ -14,6 +14,16 @@ r: something in j covers the point (an object moved in front of it, or plain occ
 says nothing about pixel p of i being dynamic. ``foreground_only`` therefore marks r > e_th;
 otherwise |r| > e_th.
 
+Unit of e_th: the paper gives 0.6 without a unit. The authors' released code thresholds the
+difference of depth maps in metres (TUM/BONN depth / 5000), so ``e_th = 0.6`` is metres here
+(``residual="absolute"``). That is coarse next to Kinect noise (about 1.2 mm + 1.9 mm (z - 0.4 m)^2,
+1.5 cm at 3 m) but it is what makes a single warp robust to pose error at depth edges: only
+objects standing well in front of the background are marked, the rest is left to the semantic
+prior and to the window. ``residual="relative"`` divides by the warped depth, so one threshold
+(``masks.e_th_relative``, default 0.1 = 10 %) means the same at 1 m and at 5 m; it finds objects
+closer to the surface behind them than 0.6 m (a box on the floor, a balloon near a wall); the
+Kinect noise relative to depth grows with depth, so far surfaces are where it false-alarms first.
+
 The paper's eq. 5 compares ``D_j(p_ij)`` with ``D_i(p_i)``; we compare with the warped depth
 ``z_ij``, which is the same for a pure rotation-free small motion and correct for large ones.
 
