@@ -7,8 +7,15 @@
 # data.gt_transform_right (4x4, camera = marker @ R).
 inherit_from: ../base.yaml
 data:
+  resize: [320, 240]  # working resolution (see the note below)
   dataset: bonn
   max_dt: 0.02
 masks:
   semantic:
     provider: precomputed  # label maps in <sequence>/semantic_mask/ (see environment.md)
+# Working resolution of DG-SLAM on this 2-core-CPU class of machine (the bench's choice, see BENCHMARKS.md "SLAM"):
+# front end and motion masks at 320x240, Gaussian map and fine tracking at 160x120. On a GPU, drop these for full size.
+mapping:
+  downscale: 2
+tracking:
+  downscale: 2

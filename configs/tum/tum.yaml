@@ -3,8 +3,15 @@
 # (the benchmark's .tgz archives unpacked as they are). Depth PNGs: metres x 5000.
 inherit_from: ../base.yaml
 data:
+  resize: [320, 240]  # working resolution (see the note below)
   dataset: tum
   max_dt: 0.02  # colour/depth association as the benchmark's associate.py
 masks:
   semantic:
     provider: precomputed  # label maps in <sequence>/semantic_mask/ (see environment.md)
+# Working resolution of DG-SLAM on this 2-core-CPU class of machine (the bench's choice, see BENCHMARKS.md "SLAM"):
+# front end and motion masks at 320x240, Gaussian map and fine tracking at 160x120. On a GPU, drop these for full size.
+mapping:
+  downscale: 2
+tracking:
+  downscale: 2
