@@ -77,18 +77,19 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
   frontend_window: 25  # keyframes; proximity edges reach back this far
   frontend_radius: 2  # every new keyframe gets edges (both ways) to its frontend_radius + 1 predecessors
   frontend_nms: 1  # keyframes; non-maximum suppression radius around existing/chosen edges
-  frontend_thresh: 12.0  # 1/8-grid pixels; proximity edges need a flow distance below this
+  frontend_thresh: 6.0  # 1/8-grid pixels; proximity edges need a flow distance below this (DROID's TUM value 12 is too far for classical flow)
   proximity_sources: 5  # the newest keyframes that get proximity edges on each new keyframe
   max_factors: 48  # most active edges; the oldest are retired beyond it
   max_age: 25  # updates; older active edges become inactive (frozen target/weight, still in BA)
   use_inactive: true  # inactive edges within the window still enter the BA
-  iters1: 4  # update+BA rounds for a new keyframe before the redundancy check
-  iters2: 2  # further rounds when the keyframe is kept
+  iters1: 2  # update+BA rounds for a new keyframe before the redundancy check (DROID: 4; the classical flow is cached per pair, so fewer suffice)
+  iters2: 1  # further rounds when the keyframe is kept (DROID: 2)
   ba_iters: 2  # Gauss-Newton steps per update round
   ba_lm: 0.0001  # relative LM damping on the pose diagonal
   ba_ep: 0.1  # absolute LM damping on the pose diagonal (grid px^2 per unit twist^2)
   ba_disp_damping: 0.0001  # added to the inverse-depth diagonal (with DROID's eta when the operator gives it)
   ba_fixed_poses: 1  # the oldest poses of every BA window are held fixed (the gauge)
+  ba_huber: 1.0  # 1/8-grid pixels; residuals (target - induced) beyond this are down-weighted by Huber's rule before each BA (0 = off)
   depth_prior_weight: 1.0  # alpha of the RGB-D prior alpha (1/D - d)^2, relative to squared grid-pixel residuals, per (1/m)^2
   depth_cell_min_valid: 0.5  # a grid cell gets a sensor-depth prior when at least this fraction of its pixels has depth
   depth_cell_max_spread: 0.1  # ... and its pixels' inverse depths spread by at most this fraction of their mean
@@ -97,7 +98,7 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
   mask_min_static: 0.5  # a cell whose static fraction is below this gets weight 0 (else its fraction)
   mask_erode_cells: 0  # grow dynamic regions by this many cells before weighting
   mask_target_frame: true  # also weight by the target frame's mask where the cell lands (occlusion by movers)
-  filler_rounds: 2  # update + pose-only BA rounds placing a non-keyframe against its keyframe
+  filler_rounds: 1  # update + pose-only BA rounds placing a non-keyframe against its keyframe
   filler_ba_iters: 3  # Gauss-Newton steps per filler round
   global_ba: false  # finalize() runs a BA over all keyframes before filling in the trajectory
   global_ba_rounds: 4  # update+BA rounds of the global BA

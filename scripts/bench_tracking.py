@@ -33,13 +33,15 @@ def main() -> int:
     ap.add_argument("--presets", default="static,walking_xyz,crowd", help="comma-separated synthetic presets ('' = none)")
     ap.add_argument("--tum", action="append", default=None, metavar="PATH",
                     help="a TUM-layout folder (repeatable); default: the shared tum_fr1_rpy_head100 if present")
+    ap.add_argument("--no-default-tum", action="store_true", help="without --tum, run no TUM folder")
     ap.add_argument("--camera", default=None, help="camera of the --tum folders: fr1|fr2|fr3|FX,FY,CX,CY (else from the path)")
     ap.add_argument("--set", action="append", default=[], metavar="key=value",
                     help="override passed to the synthetic generator (repeatable), e.g. --set seed=1")
     ap.add_argument("--frontend", action="append", default=[], metavar="key=value",
                     help="front-end config override (repeatable), e.g. --frontend filter_thresh=8")
     ap.add_argument("--seed", type=int, default=0, help="synthetic generator seed")
-    ap.add_argument("--frames", type=int, default=-1, help="synthetic: frames to generate (-1 = the preset's); TUM: first N")
+    ap.add_argument("--frames", type=int, default=-1, help="synthetic: frames to generate (-1 = the preset's count)")
+    ap.add_argument("--max-frames", type=int, default=-1, help="track only the first N frames of every sequence (-1 = all)")
     ap.add_argument("--resize", type=int, nargs=2, default=[320, 240], metavar=("W", "H"), help="working resolution")
     ap.add_argument("--no-undistort", action="store_true", help="do not undistort fr1/fr2 images")
     ap.add_argument("--methods", default="frontend,open3d_color,open3d_hybrid", help="comma-separated methods to run")
@@ -56,7 +58,7 @@ def main() -> int:
     cfg = from_dict(FrontendConfig, data, src, "frontend.")
     methods = [m for m in args.methods.split(",") if m]
     presets = [p for p in args.presets.split(",") if p]
-    tums = args.tum if args.tum is not None else ([str(SHARED_TUM)] if SHARED_TUM.is_dir() else [])
+    tums = args.tum if args.tum is not None else ([str(SHARED_TUM)] if SHARED_TUM.is_dir() and not args.no_default_tum else [])
 
     jobs = []
     for p in presets:
@@ -71,7 +73,7 @@ def main() -> int:
     rows = []
     for path, name, cam, masks in jobs:
         seq = load(path, name, cam, tuple(args.resize), not args.no_undistort,
-                   args.frames if cam is not None else -1, masks)
+                   args.max_frames, masks)
         if "frontend" in methods:
             if masks:
                 rows.append(run_frontend(seq, cfg, device, use_masks=True))

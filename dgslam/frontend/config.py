@@ -38,19 +38,20 @@ class FrontendConfig:
     frontend_window: int = 25  # keyframes; proximity edges reach back this far
     frontend_radius: int = 2  # every new keyframe gets edges (both ways) to its frontend_radius + 1 predecessors
     frontend_nms: int = 1  # keyframes; non-maximum suppression radius around existing/chosen edges
-    frontend_thresh: float = 12.0  # 1/8-grid pixels; proximity edges need a flow distance below this
+    frontend_thresh: float = 6.0  # 1/8-grid pixels; proximity edges need a flow distance below this (DROID's TUM value 12 is too far for classical flow)
     proximity_sources: int = 5  # the newest keyframes that get proximity edges on each new keyframe
     max_factors: int = 48  # most active edges; the oldest are retired beyond it
     max_age: int = 25  # updates; older active edges become inactive (frozen target/weight, still in BA)
     use_inactive: bool = True  # inactive edges within the window still enter the BA
-    iters1: int = 4  # update+BA rounds for a new keyframe before the redundancy check
-    iters2: int = 2  # further rounds when the keyframe is kept
+    iters1: int = 2  # update+BA rounds for a new keyframe before the redundancy check (DROID: 4; the classical flow is cached per pair, so fewer suffice)
+    iters2: int = 1  # further rounds when the keyframe is kept (DROID: 2)
     # --- dense bundle adjustment (dgslam.frontend.ba)
     ba_iters: int = 2  # Gauss-Newton steps per update round
     ba_lm: float = 1e-4  # relative LM damping on the pose diagonal
     ba_ep: float = 0.1  # absolute LM damping on the pose diagonal (grid px^2 per unit twist^2)
     ba_disp_damping: float = 1e-4  # added to the inverse-depth diagonal (with DROID's eta when the operator gives it)
     ba_fixed_poses: int = 1  # the oldest poses of every BA window are held fixed (the gauge)
+    ba_huber: float = 1.0  # 1/8-grid pixels; residuals (target - induced) beyond this are down-weighted by Huber's rule before each BA (0 = off)
     depth_prior_weight: float = 1.0  # alpha of the RGB-D prior alpha (1/D - d)^2, relative to squared grid-pixel residuals, per (1/m)^2
     depth_cell_min_valid: float = 0.5  # a grid cell gets a sensor-depth prior when at least this fraction of its pixels has depth
     depth_cell_max_spread: float = 0.1  # ... and its pixels' inverse depths spread by at most this fraction of their mean
@@ -61,7 +62,7 @@ class FrontendConfig:
     mask_erode_cells: int = 0  # grow dynamic regions by this many cells before weighting
     mask_target_frame: bool = True  # also weight by the target frame's mask where the cell lands (occlusion by movers)
     # --- non-keyframes (trajectory filler) and the final global BA
-    filler_rounds: int = 2  # update + pose-only BA rounds placing a non-keyframe against its keyframe
+    filler_rounds: int = 1  # update + pose-only BA rounds placing a non-keyframe against its keyframe
     filler_ba_iters: int = 3  # Gauss-Newton steps per filler round
     global_ba: bool = False  # finalize() runs a BA over all keyframes before filling in the trajectory
     global_ba_rounds: int = 4  # update+BA rounds of the global BA

@@ -267,7 +267,7 @@ class Frontend:
         for _ in range(self.cfg.filler_rounds):
             rep = reproject(poses, disps, self.gintr, li, lj, min_depth=self.cfg.min_depth)
             rev = self._update(fi, fj, rep.coords, rep.valid)
-            wgt = self._weight(rev.weight, masks, li, lj, rep.coords)
+            wgt = self._weight(rev.weight, masks, li, lj, rep.coords, rev.target)
             tb = time.perf_counter()
             poses, _ = dense_ba(poses, disps, self.gintr, li, lj, rev.target.to(F64), wgt, fixed, self.params,
                                 iters=self.cfg.filler_ba_iters, motion_only=True)
@@ -342,10 +342,18 @@ class Frontend:
         self.timings["flow"] += time.perf_counter() - tf
         return rev
 
-    def _weight(self, weight: Tensor, masks: Tensor, li: Tensor, lj: Tensor, coords: Tensor) -> Tensor:
+    def _weight(self, weight: Tensor, masks: Tensor, li: Tensor, lj: Tensor, coords: Tensor,
+                target: Optional[Tensor] = None) -> Tensor:
+        """Operator weight x motion mask (source cells, and target frame where the cell lands if
+        ``mask_target_frame``) x Huber weight of the residual ``target - coords`` (``ba_huber``)."""
         if self.cfg.mask_target_frame:
-            return masked_weight(weight.to(F64), masks, li, lj, coords)
-        return masked_weight(weight.to(F64), masks, li)
+            w = masked_weight(weight.to(F64), masks, li, lj, coords)
+        else:
+            w = masked_weight(weight.to(F64), masks, li)
+        if target is not None and self.cfg.ba_huber > 0:
+            r = (target.to(F64) - coords.to(F64)).norm(dim=-1, keepdim=True)
+            w = w * (self.cfg.ba_huber / r.clamp_min(self.cfg.ba_huber))
+        return w
 
     def _window_round(self, edges: Optional[tuple[Tensor, Tensor]] = None, window: Optional[list[int]] = None,
                       fixed_first: Optional[int] = None) -> None:
@@ -370,13 +378,13 @@ class Frontend:
             g.last = EdgeData(ii.clone(), jj.clone(), rev.target, rev.weight, rep.coords.float())
             g.age = g.age + 1
         target = rev.target.to(F64)
-        weight = self._weight(rev.weight, masks, li, lj, rep.coords)
+        weight = self._weight(rev.weight, masks, li, lj, rep.coords, rev.target)
         bi, bj = li, lj
         if inac is not None and inac.numel():
             ia = torch.tensor([pos[f] for f in g.ii_inac[inac].tolist()], device=self.device)
             ja = torch.tensor([pos[f] for f in g.jj_inac[inac].tolist()], device=self.device)
             rep_a = reproject(poses, disps, self.gintr, ia, ja, min_depth=cfg.min_depth)
-            wa = self._weight(g.weight_inac[inac], masks, ia, ja, rep_a.coords)
+            wa = self._weight(g.weight_inac[inac], masks, ia, ja, rep_a.coords, g.target_inac[inac])
             bi, bj = torch.cat([li, ia]), torch.cat([lj, ja])
             target = torch.cat([target, g.target_inac[inac].to(F64)])
             weight = torch.cat([weight, wa])
