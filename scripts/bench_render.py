@@ -5,7 +5,7 @@ Scene (fixed seed): N random Gaussians whose centres are spread uniformly over t
 1.5-4.5 m (identity pose), per-axis scales uniform in 1-5 cm, random rotations, opacities uniform in 0.05-0.95,
 SH degree 3; TUM fr3 intrinsics (fx 535.4, fy 539.2, cx 320.1, cy 247.6 at 640x480) scaled to each resolution.
 
-Timing: per (backend, size) the render is run once to warm up, then ``--repeats`` times; ``fwd_ms`` is the median
+Timing: per (backend, size) one forward is run to warm up, then ``--repeats`` times; ``fwd_ms`` is the median
 wall time of ``render_tensors`` (inputs require grad), ``fwd_bwd_ms`` the median of render + ``loss.backward()``
 with loss = sum(color) + sum(depth) + sum(alpha), gradients to every Gaussian parameter.
 
@@ -93,7 +93,8 @@ def run_row(backend: str, n: int, width: int, height: int, repeats: int, threads
         return out
 
     base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    out = fwd_bwd()  # warm-up (first call also builds / loads the kernel)
+    with torch.no_grad():
+        out = fwd()  # warm-up (first call also loads the kernel; a forward keeps the slow torch rows affordable)
     with torch.no_grad():
         from dgslam.render.projection import project_gaussians
 

@@ -375,8 +375,10 @@ std::vector<torch::Tensor> backward(torch::Tensor means, torch::Tensor conics, t
   for (int t = 0; t < n_tiles; ++t) {
     const int tx0 = (t % tiles_x) * TILE, ty0 = (t / tiles_x) * TILE;
     const int rows = std::min(TILE, H - ty0), cols = std::min(TILE, W - tx0);
-    v16f T[TILE], S0[TILE], S1[TILE], S2[TILE], SD[TILE], TF[TILE];
-    v16f G0[TILE], G1[TILE], G2[TILE], GD[TILE], GA[TILE];
+    // Per pixel (one vector per tile row): T = transmittance after the current Gaussian (rebuilt back to front),
+    // G* = dL/d(outputs), R = sum_{j behind} w_j (G . c_j) + T_final (G_rgb . bg) - dL/dalpha_out T_final, which is
+    // all dL/dalpha_i needs: dL/dalpha_i = T_i (G . c_i) - R / (1 - alpha_i)  (c_i = (r, g, b, z), G = (G0..2, GD)).
+    v16f T[TILE], R[TILE], G0[TILE], G1[TILE], G2[TILE], GD[TILE];
     v16i L[TILE];
     int row_lmax[TILE];
     v16f lane_x;
@@ -388,24 +390,17 @@ std::vector<torch::Tensor> backward(torch::Tensor means, torch::Tensor conics, t
         const bool in = yy < rows && xx < cols;
         const int64_t p = in ? static_cast<int64_t>(ty0 + yy) * W + tx0 + xx : 0;
         const float tfv = in ? tf[p] : 1.0f;
+        const float g0 = in ? gc[p] : 0.0f, g1 = in ? gc[HW + p] : 0.0f, g2 = in ? gc[2 * HW + p] : 0.0f;
         T[yy][xx] = tfv;
-        TF[yy][xx] = tfv;
         L[yy][xx] = in ? lp[p] : 0;
-        G0[yy][xx] = in ? gc[p] : 0.0f;
-        G1[yy][xx] = in ? gc[HW + p] : 0.0f;
-        G2[yy][xx] = in ? gc[2 * HW + p] : 0.0f;
+        G0[yy][xx] = g0;
+        G1[yy][xx] = g1;
+        G2[yy][xx] = g2;
         GD[yy][xx] = in ? gd[p] : 0.0f;
-        GA[yy][xx] = in ? ga[p] : 0.0f;
-        // Suffix sums of what lies behind the current Gaussian (the background term included for colour).
-        S0[yy][xx] = tfv * bgp[0];
-        S1[yy][xx] = tfv * bgp[1];
-        S2[yy][xx] = tfv * bgp[2];
-        SD[yy][xx] = 0.0f;
+        R[yy][xx] = tfv * (g0 * bgp[0] + g1 * bgp[1] + g2 * bgp[2]) - (in ? ga[p] : 0.0f) * tfv;
         row_lmax[yy] = std::max(row_lmax[yy], L[yy][xx]);
       }
       kmax = std::max(kmax, row_lmax[yy]);
-      // dL/dalpha_out * T_final appears in every dL/dalpha_i: fold it once.
-      GA[yy] = GA[yy] * TF[yy];
     }
     const int k0 = offs[t];
     const float col_lo = static_cast<float>(tx0), col_hi = static_cast<float>(tx0 + cols - 1);
@@ -426,7 +421,9 @@ std::vector<torch::Tensor> backward(torch::Tensor means, torch::Tensor conics, t
       const v16f adx2 = g.a * dx * dx;
       const v16i in_x = (dx <= g.r) & (dx >= -g.r);
       const v16i sv = splati(s);
-      v16f a_mx{}, a_my{}, a_a{}, a_b{}, a_c{}, a_o{}, a_r{}, a_g{}, a_bl{}, a_z{};
+      // Sums over the Gaussian's pixels: colour/depth weights, dL/dopacity, and dL/dpower times dx, dy, dx^2,
+      // dx dy, dy^2 (the conic and mean gradients are combinations of these).
+      v16f a_r{}, a_g{}, a_bl{}, a_z{}, a_o{}, pdx{}, pdy{}, pdx2{}, pdxdy{}, pdy2{};
       for (int y = y_lo; y <= y_hi; ++y) {
         const int row = y - ty0;
         const float dy = static_cast<float>(y) - g.my;
@@ -441,30 +438,31 @@ std::vector<torch::Tensor> backward(torch::Tensor means, torch::Tensor conics, t
         const v16f t_before = T[row] * inv;
         const v16f wv = sel(valid, alpha * t_before, splat(0.0f));
         const v16f g0 = G0[row], g1 = G1[row], g2 = G2[row], gdv = GD[row];
-        const v16f dl_da_all = g0 * (g.cr * t_before - S0[row] * inv) + g1 * (g.cg * t_before - S1[row] * inv) +
-                               g2 * (g.cb * t_before - S2[row] * inv) + gdv * (g.z * t_before - SD[row] * inv) +
-                               GA[row] * inv;
-        const v16i through = valid & (oe <= ALPHA_MAX);  // the clamp passes no gradient
-        const v16f dl_da = sel(through, dl_da_all, splat(0.0f));
+        const v16f gdotc = g0 * g.cr + g1 * g.cg + g2 * g.cb + gdv * g.z;
+        const v16f dl_da = sel(valid & (oe <= ALPHA_MAX), t_before * gdotc - R[row] * inv, splat(0.0f));
         a_r += wv * g0;
         a_g += wv * g1;
         a_bl += wv * g2;
         a_z += wv * gdv;
-        const v16f dl_dpow = dl_da * alpha;
         a_o += dl_da * e;
-        a_a += -0.5f * dl_dpow * dx * dx;
-        a_b += -dl_dpow * dx * dy;
-        a_c += -0.5f * dl_dpow * dy * dy;
-        a_mx += dl_dpow * (g.a * dx + g.b * dy);
-        a_my += dl_dpow * (g.b * dx + g.c * dy);
-        S0[row] += wv * g.cr;
-        S1[row] += wv * g.cg;
-        S2[row] += wv * g.cb;
-        SD[row] += wv * g.z;
+        const v16f dp = dl_da * alpha;  // dL/dpower (0 where clamped: the clamp passes no gradient)
+        const v16f dpx = dp * dx;
+        pdx += dpx;
+        pdx2 += dpx * dx;
+        pdy += dp * dy;
+        pdxdy += dpx * dy;
+        pdy2 += (dp * dy) * dy;
+        R[row] += wv * gdotc;
         T[row] = sel(valid, t_before, T[row]);
       }
+      const float s_pdx = hsum(pdx), s_pdy = hsum(pdy);
       float* r = recp + static_cast<int64_t>(k) * NG;
-      r[0] = hsum(a_mx); r[1] = hsum(a_my); r[2] = hsum(a_a); r[3] = hsum(a_b); r[4] = hsum(a_c);
+      // power = -0.5 (a dx^2 + c dy^2) - b dx dy, dx = u - mx: d/dmx = a dx + b dy, d/dmy = b dx + c dy.
+      r[0] = g.a * s_pdx + g.b * s_pdy;
+      r[1] = g.b * s_pdx + g.c * s_pdy;
+      r[2] = -0.5f * hsum(pdx2);
+      r[3] = -hsum(pdxdy);
+      r[4] = -0.5f * hsum(pdy2);
       r[5] = hsum(a_o); r[6] = hsum(a_r); r[7] = hsum(a_g); r[8] = hsum(a_bl); r[9] = hsum(a_z);
     }
   }
