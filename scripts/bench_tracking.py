@@ -33,6 +33,8 @@ def main() -> int:
     ap.add_argument("--presets", default="static,walking_xyz,crowd", help="comma-separated synthetic presets ('' = none)")
     ap.add_argument("--tum", action="append", default=None, metavar="PATH",
                     help="a TUM-layout folder (repeatable); default: the shared tum_fr1_rpy_head100 if present")
+    ap.add_argument("--synthetic-folder", action="append", default=[], metavar="PATH",
+                    help="an already generated synthetic sequence folder (with dynamic_mask/), run like a preset")
     ap.add_argument("--no-default-tum", action="store_true", help="without --tum, run no TUM folder")
     ap.add_argument("--camera", default=None, help="camera of the --tum folders: fr1|fr2|fr3|FX,FY,CX,CY (else from the path)")
     ap.add_argument("--set", action="append", default=[], metavar="key=value",
@@ -66,6 +68,9 @@ def main() -> int:
 
         folder = ensure_sequence(p, args.seed, args.frames, str(Path(args.cache_dir).expanduser()), args.set)
         jobs.append((Path(folder), p, None, p != "static"))
+    for f in args.synthetic_folder:
+        path = Path(f)
+        jobs.append((path, path.name.split("_s")[0], None, "static" not in path.name))
     for t in tums:
         path = Path(t)
         jobs.append((path, path.name, tum_camera(path, args.camera), False))
