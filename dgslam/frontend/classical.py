@@ -18,8 +18,13 @@ the zero-mean block intensities after warping, ``exp(-(r/photo_sigma)^2)``), tim
 texture factor ``S / (S + texture_tau^2)`` from the block's mean squared gradient (a cell with
 only horizontal edges constrains y, not x).
 
-Flows are computed once per frame pair and cached at 1/8 resolution (both directions at once);
-a pair is recomputed when the induced coords move more than ``reflow_cells`` away from it.
+Starting from the induced flow means pre-warping frame b along it (smoothed by
+``init_smooth_cells``, holes filled from their neighbours) and letting DIS find the residual from
+zero; when that pair matches poorly (mean cell weight below ``retry_zero_below``) it is also
+flowed from zero motion and the better-matching result kept, so a wrong pose guess cannot hide
+the match. Flows are computed once per frame pair and cached at 1/8 resolution (both directions
+at once); a pair is recomputed (at most ``max_reflows`` times) when the induced coords move more
+than ``reflow_cells`` away from those it was started from.
 """
 from __future__ import annotations
 
