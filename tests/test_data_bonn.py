@@ -66,7 +66,9 @@ def test_bonn_config_files_load(tmp_path):
     cfg = load_slam_config(ROOT / "configs" / "bonn" / "balloon2.yaml", [f"data.root={tmp_path}"])
     assert cfg.data.dataset == "bonn" and cfg.data.sequence == "bonn/rgbd_bonn_balloon2"
     seq = load_sequence(cfg.data)
-    assert seq.intrinsics == BONN_CAMERA.intrinsics and len(seq) == 4
+    w, h = cfg.data.resize or (BONN_CAMERA.intrinsics.width, BONN_CAMERA.intrinsics.height)
+    assert seq.intrinsics == BONN_CAMERA.intrinsics.scaled(w, h) and len(seq) == 4
+    assert seq[0].rgb.shape == (h, w, 3)
     for name in ["balloon", "balloon2", "person_tracking", "person_tracking2", "balloon_tracking", "moving_nonobstructing_box2"]:
         c = load_slam_config(ROOT / "configs" / "bonn" / f"{name}.yaml")
         assert c.data.sequence == f"bonn/rgbd_bonn_{name}" and c.data.dataset == "bonn"
