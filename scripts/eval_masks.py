@@ -96,7 +96,7 @@ def main() -> int:
             sequences.append((name, folder))
     sequences += [(p.name, p) for p in args.seq]
 
-    rows, samples, titles, prior_rows = [], [], [], []
+    rows, samples, titles, prior_rows, failed = [], [], [], [], []
     for name, folder in sequences:
         seq = TUMSequence(folder, end=args.max_frames if args.max_frames > 0 else -1)
         if seq.ground_truth is None:
@@ -112,7 +112,12 @@ def main() -> int:
             if kind == "gt":
                 poses = seq.ground_truth.poses
             else:
-                poses, sec = frontend_poses(seq, cfg, device)
+                try:
+                    poses, sec = frontend_poses(seq, cfg, device)
+                except Exception as e:  # noqa: BLE001 - report and go on with the other sequences
+                    print(f"{name} [frontend]: the front end failed ({type(e).__name__}: {str(e)[:200]}); no rows", flush=True)
+                    failed.append((name, kind))
+                    continue
                 extra_sec = f" (front end {sec:.0f} s)"
             prior = MaskCounts()
 
@@ -145,14 +150,19 @@ def main() -> int:
         for mk in MASK_KINDS:
             line = f"{name:<12} {mk:<9}"
             for kind in pose_kinds:
-                r = next(r for r in rows if r["preset"] == name and r["poses"] == kind and r["mask"] == mk)
+                r = next((r for r in rows if r["preset"] == name and r["poses"] == kind and r["mask"] == mk), None)
+                if r is None:
+                    line += f" | {'(failed)':^29}"
+                    continue
                 line += f" | {_fmt(r['iou'])} {_fmt(r['precision'])} {_fmt(r['recall'])} {_fmt(r['marked'])}"
             print(line)
     if "gt" in pose_kinds and "frontend" in pose_kinds:
         print("\nfused IoU, frontend / gt:")
         for name, _ in sequences:
             a = next(r for r in rows if r["preset"] == name and r["poses"] == "gt" and r["mask"] == "fused")
-            b = next(r for r in rows if r["preset"] == name and r["poses"] == "frontend" and r["mask"] == "fused")
+            b = next((r for r in rows if r["preset"] == name and r["poses"] == "frontend" and r["mask"] == "fused"), None)
+            if b is None:
+                continue
             ratio = b["iou"] / a["iou"] if a["iou"] and not math.isnan(a["iou"]) and not math.isnan(b["iou"]) else math.nan
             print(f"  {name:<12} {_fmt(ratio)}")
     for name, kind, m in prior_rows:
@@ -165,7 +175,7 @@ def main() -> int:
     if args.grid and samples:
         write_image_atomic(args.grid, mask_grid(samples, titles=titles))
         print(f"wrote {args.grid}")
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
