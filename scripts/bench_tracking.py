@@ -12,6 +12,7 @@ Example:
     python scripts/bench_tracking.py --presets "" --tum ../shared/data/tum_fr1_rpy_head100 --camera fr1
 """
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -54,6 +55,8 @@ def main() -> int:
     args = ap.parse_args()
 
     torch.set_num_threads(args.threads)
+    # Open3D's OpenMP threads busy-wait badly on a loaded machine: give them the same budget (before its import)
+    os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
     device = resolve_device(args.device)
     data, src = {}, {}
     apply_overrides(data, src, args.frontend)
