@@ -4,7 +4,7 @@ Layout::
 
     config.yaml          the resolved config (every key)
     log.txt              the run's log (tracking fallbacks, Gaussian-cap warnings, ...)
-    metrics.json         status (running | failed | done), counts, timing, peak memory; ATE/recon/render metrics
+    metrics.json         status (running | evaluating | failed | done), counts, timing, peak memory; ATE/recon/render metrics
     traj_est.txt         every frame's camera-to-world pose, TUM format (while running: the online poses so far)
     traj_keyframes.txt   the keyframes' poses, TUM format
     map.ply              the Gaussian map, 3DGS PLY layout
@@ -132,7 +132,7 @@ class RunWriter:
         mp = [k.mapping for k in result.keyframes]
         wall = time.perf_counter() - self.t_start
         self.write_metrics(
-            status="done", partial=False, frames=frames, keyframes=len(kf_ids), num_gaussians=len(mapper),
+            status="evaluating", partial=False, frames=frames, keyframes=len(kf_ids), num_gaussians=len(mapper),
             fps=frames / max(loop_s, 1e-9), loop_s=loop_s,
             timing_s=result.timing,
             tracking={

@@ -103,6 +103,7 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
             bar.close()
         writer.final(result, slam.num_frames, loop_s)
         evaluate_run(writer, seq)
+        writer.write_metrics(status="done")
         return writer.metrics
     except BaseException as e:
         writer.failed(slam, e)
