@@ -166,6 +166,12 @@ def main(argv=None) -> int:
         diag[(b, n, w, h)] = {k: row.pop(k) for k in list(row) if k.startswith("_")}
         row["backend"] = b
         rows.append(row)
+        tqdm.write(f"{b:>6} {n}x{w}x{h}: fwd {row['fwd_ms']:.1f} ms, fwd+bwd {row['fwd_bwd_ms']:.1f} ms, "
+                   f"peak {row['peak_mb']:.0f} MB")
+        if args.json:  # partial results survive an interrupted run
+            from dgslam.utils.io import write_json_atomic
+
+            write_json_atomic(args.json, rows)
 
     hdr = (f"{'N':>6} {'W x H':>9} {'backend':>7} {'fwd ms':>9} {'fwd+bwd ms':>11} {'peak MB':>8} "
            f"{'render MB':>9} {'tile pairs':>11} {'sq pairs':>10} {'fwd x':>6} {'f+b x':>6}")
