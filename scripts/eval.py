@@ -109,7 +109,7 @@ def cmd_render(args) -> int:
 
 
 def _add_recon_render(sub, d: EvalConfig) -> None:
-    p = sub.add_parser("recon", help="reconstruction accuracy / completion (cm), completion ratio (%)",
+    p = sub.add_parser("recon", help="reconstruction accuracy / completion (cm), completion ratio (%%)",
                        description="NICE-SLAM reconstruction metrics: points sampled from the mesh and the ground "
                        "truth (mesh or point cloud); accuracy = mean distance mesh -> GT, completion = GT -> mesh (cm), "
                        "completion ratio = % of GT points within --threshold.")
