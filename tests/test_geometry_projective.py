@@ -108,3 +108,34 @@ def test_frame_distance_zero_for_identity_and_grows_with_motion():
     assert 0 < dist[1] < dist[2]
     # pure translation: the full and translation-only flows agree = fx * tx * d
     torch.testing.assert_close(dist[1], torch.tensor(INTR.fx * 0.05, dtype=torch.float64))
+
+
+def test_orthonormalize_stops_constant_velocity_drift():
+    """The constant-velocity model T_k T_{k-1}^-1 T_k amplifies rounding off SO(3) geometrically
+    (the fr1/rpy front end blew up at frame ~50 from it); with re-projection it stays rigid."""
+    from dgslam.geometry import se3
+
+    torch.manual_seed(0)
+    step = se3.se3_exp(torch.tensor([0.01, -0.02, 0.015, 0.03, -0.02, 0.05], dtype=torch.float64))
+    noisy = torch.eye(4, dtype=torch.float64)
+    noisy[:3, :3] += 1e-13 * torch.randn(3, 3, dtype=torch.float64)  # a rounding-sized start error
+
+    def orth_err(T):
+        R = T[:3, :3]
+        return float((R @ R.T - torch.eye(3, dtype=R.dtype)).abs().max())
+
+    def run(project):
+        prev, last = noisy, step @ noisy
+        for _ in range(60):
+            nxt = (last @ se3.inverse(prev)) @ last
+            prev, last = last, (se3.orthonormalize(nxt) if project else nxt)
+        return last
+
+    e = orth_err(run(False))
+    assert not e < 1e-6  # the drift is real (it reaches inf/NaN within the 60 steps)
+    T = run(True)
+    assert orth_err(T) < 1e-12 and abs(float(torch.det(T[:3, :3])) - 1) < 1e-12
+    # the projection of a rotation is itself, and it keeps the translation
+    R = se3.so3_exp(torch.tensor([0.3, -0.2, 1.0], dtype=torch.float64))
+    P = se3.make_pose(R, torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64))
+    assert torch.allclose(se3.orthonormalize(P), P, atol=1e-14)

@@ -234,10 +234,11 @@ class Frontend:
     def _predict_pose(self) -> Tensor:
         last = self._prev_cw[-1]
         if self.cfg.motion_model == "constant_velocity" and len(self._prev_cw) >= 2:
-            return (last @ se3.inverse(self._prev_cw[-2])) @ last
+            return se3.orthonormalize((last @ se3.inverse(self._prev_cw[-2])) @ last)
         return last.clone()
 
     def _finish(self, idx: int, pose_cw: Tensor, is_kf: bool, kf_id: int, flow: float) -> TrackResult:
+        pose_cw = se3.orthonormalize(pose_cw)
         self.frames.append(idx)
         self.pose_now[idx] = pose_cw
         self._prev_cw = (self._prev_cw + [pose_cw])[-2:]

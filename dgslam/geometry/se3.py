@@ -142,6 +142,21 @@ def adjoint(T: Tensor) -> Tensor:
     return torch.cat([top, bot], -2)
 
 
+def orthonormalize(T: Tensor) -> Tensor:
+    """Project the rotation block of ``T [..., 4, 4]`` back onto SO(3) (nearest rotation, by SVD).
+
+    Products of poses drift off SO(3) by rounding, and an extrapolation such as the constant-velocity
+    model ``T_k T_{k-1}^-1 T_k`` (whose :func:`inverse` assumes ``R^-1 = R^T``) amplifies that drift
+    geometrically from frame to frame; re-projecting keeps every stored pose rigid.
+    """
+    R, t = T[..., :3, :3], T[..., :3, 3]
+    U, _, Vh = torch.linalg.svd(R)
+    d = torch.det(U @ Vh)
+    S = torch.ones(R.shape[:-1], dtype=R.dtype, device=R.device)
+    S[..., 2] = d
+    return make_pose((U * S[..., None, :]) @ Vh, t)
+
+
 def retract_left(T: Tensor, xi: Tensor) -> Tensor:
     """The project's perturbation: ``exp(xi) @ T``."""
     return se3_exp(xi) @ T
