@@ -14,6 +14,14 @@ Memory: every (backend, size) row runs in its own subprocess; ``peak_mb`` is tha
 the scene (about 300-400 MB before anything is rendered); the table also prints the part added by rendering
 (peak minus the peak measured just before the first render).
 
+Threads: every row uses ``--threads`` torch / OpenMP threads. The children run with ``OMP_WAIT_POLICY=passive``
+by default (``--omp-wait-policy``; ``inherit`` leaves the environment alone). On these shared 2-core machines other
+processes keep the cores busy, and OpenMP's default busy-waiting at the end of every parallel region then costs
+a scheduler time slice per region: measured 2026-12-15 at load ~5.5, 20k Gaussians at 320x240, fwd+bwd, torch
+15.5 s active vs 5.1 s passive, cpu about 1.0-1.5 s active vs 0.13 s passive. Both backends get the same policy;
+each JSON row records it (``omp_wait_policy``) together with the 1-minute load average when the row started
+(``load1``).
+
 Example::
 
     python scripts/bench_render.py --backends torch,cpu --sizes 20000x320x240 --json /tmp/bench.json
@@ -22,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import statistics
 import subprocess
@@ -127,6 +136,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats per row (median reported)")
     ap.add_argument("--threads", type=int, default=2, help="torch / OpenMP threads")
     ap.add_argument("--json", default=None, help="write the rows to this JSON file (atomically)")
+    ap.add_argument("--omp-wait-policy", default="passive", choices=("passive", "active", "inherit"),
+                    help="OMP_WAIT_POLICY for the per-row subprocesses (default passive; see the module docstring)")
     ap.add_argument("--_child", default=None, help=argparse.SUPPRESS)  # internal: one row in a subprocess
     args = ap.parse_args(argv)
 
@@ -155,7 +166,11 @@ def main(argv=None) -> int:
     for (n, w, h), b in tqdm(jobs, desc="bench_render", unit="row"):
         cmd = [sys.executable, str(Path(__file__).resolve()), "--_child", f"{b}:{n}x{w}x{h}",
                "--repeats", str(args.repeats), "--threads", str(args.threads)]
-        res = subprocess.run(cmd, capture_output=True, text=True)
+        env = dict(os.environ)
+        if args.omp_wait_policy != "inherit":
+            env["OMP_WAIT_POLICY"] = args.omp_wait_policy
+        load1 = os.getloadavg()[0]
+        res = subprocess.run(cmd, capture_output=True, text=True, env=env)
         line = [ln for ln in res.stdout.splitlines() if ln.startswith("ROW ")]
         if res.returncode != 0 or not line:
             print(f"row {b} {n}x{w}x{h} failed:\n{res.stderr[-2000:]}", file=sys.stderr)
@@ -165,9 +180,11 @@ def main(argv=None) -> int:
             print(f"warning: asked for {b}, rendered with {row['backend']}", file=sys.stderr)
         diag[(b, n, w, h)] = {k: row.pop(k) for k in list(row) if k.startswith("_")}
         row["backend"] = b
+        row["omp_wait_policy"] = env.get("OMP_WAIT_POLICY", "unset")
+        row["load1"] = round(load1, 2)
         rows.append(row)
         tqdm.write(f"{b:>6} {n}x{w}x{h}: fwd {row['fwd_ms']:.1f} ms, fwd+bwd {row['fwd_bwd_ms']:.1f} ms, "
-                   f"peak {row['peak_mb']:.0f} MB")
+                   f"peak {row['peak_mb']:.0f} MB, load {load1:.1f}")
         if args.json:  # partial results survive an interrupted run
             from dgslam.utils.io import write_json_atomic
 
@@ -190,6 +207,8 @@ def main(argv=None) -> int:
             print(f"{n:>6} {f'{w}x{h}':>9} {b:>7} {r['fwd_ms']:9.1f} {r['fwd_bwd_ms']:11.1f} {r['peak_mb']:8.0f} "
                   f"{d['_render_mb']:9.0f} {d['_tile_pairs']:11d} {d['_square_pairs']:10d} {sf} {sb}")
     print("fwd x / f+b x: speed-up of the backend over torch in this run (same scene, same machine state).")
+    print(f"OMP_WAIT_POLICY={rows[0]['omp_wait_policy'] if rows else '-'}, threads {args.threads}, "
+          f"repeats {args.repeats}; load1 per row: " + ", ".join(f"{r['load1']:.1f}" for r in rows))
     if args.json:
         from dgslam.utils.io import write_json_atomic
 
