@@ -10,9 +10,16 @@
 // branch-free). Backward walks the list back to front (3DGS style) from each pixel's last contributor, rebuilding
 // T by division, and writes one gradient record per (tile, Gaussian) pair; records are then summed per Gaussian in
 // a fixed order, so results do not depend on thread scheduling.
+// With AVX-512 the exp polynomial and the accumulations use fused multiply-adds and backward's 1 / (1 - alpha) is
+// rcp14 plus one Newton step; the power expression is never fused (-ffp-contract=off), so forward and backward
+// make identical skip / termination decisions.
 #include <torch/extension.h>
 
 #include <omp.h>
+
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
 
 #include <algorithm>
 #include <cmath>
@@ -55,22 +62,46 @@ inline float hsum(v16f v) {  // fixed pairwise tree: deterministic
   return (b[0] + b[2]) + (b[1] + b[3]);
 }
 
+// a * b + c, fused where the target has AVX-512 (one rounding; used only inside exp_nonpos and recip, which forward
+// and backward share, so both passes see bit-identical values).
+inline v16f fmadd(v16f a, v16f b, v16f c) {
+#if defined(__AVX512F__)
+  return (v16f)_mm512_fmadd_ps((__m512)a, (__m512)b, (__m512)c);
+#else
+  return a * b + c;
+#endif
+}
+
+// 1 / x for x in [0.01, 1] (backward only): AVX-512 rcp14 plus one Newton step (~1 ulp off the division).
+inline v16f recip(v16f x) {
+#if defined(__AVX512F__)
+  const v16f r = (v16f)_mm512_rcp14_ps((__m512)x);
+  return fmadd(r, fmadd(-x, r, splat(1.0f)), r);
+#else
+  return 1.0f / x;
+#endif
+}
+
 // exp(x) for x <= 0 (Cody-Waite range reduction + Cephes degree-6 polynomial, ~1 ulp). Inputs below -87 are
 // clamped (the result is then far below the 1/255 alpha cut-off anyway), positive inputs are clamped to 0.
 inline v16f exp_nonpos(v16f x) {
+#if defined(__AVX512F__)
+  x = (v16f)_mm512_min_ps(_mm512_max_ps((__m512)x, _mm512_set1_ps(-87.0f)), _mm512_setzero_ps());
+#else
   x = sel(x < -87.0f, splat(-87.0f), x);
   x = sel(x > 0.0f, splat(0.0f), x);
+#endif
   const v16f t = x * 1.44269504088896341f;
   const v16f fi = (t + 12582912.0f) - 12582912.0f;  // round to nearest integer (|t| < 2^22)
   v16f f = x - fi * 0.693359375f;
   f = f + fi * 2.12194440e-4f;
   v16f y = splat(1.9875691500e-4f);
-  y = y * f + 1.3981999507e-3f;
-  y = y * f + 8.3334519073e-3f;
-  y = y * f + 4.1665795894e-2f;
-  y = y * f + 1.6666665459e-1f;
-  y = y * f + 5.0000001201e-1f;
-  y = y * (f * f) + f + 1.0f;
+  y = fmadd(y, f, splat(1.3981999507e-3f));
+  y = fmadd(y, f, splat(8.3334519073e-3f));
+  y = fmadd(y, f, splat(4.1665795894e-2f));
+  y = fmadd(y, f, splat(1.6666665459e-1f));
+  y = fmadd(y, f, splat(5.0000001201e-1f));
+  y = fmadd(y, f * f, f + 1.0f);
   const v16i bits = (__builtin_convertvector(fi, v16i) + 127) << 23;
   return y * (v16f)bits;
 }
@@ -306,10 +337,10 @@ std::vector<torch::Tensor> forward(torch::Tensor means, torch::Tensor conics, to
         const v16i term = valid & (t_new < T_MIN);
         const v16i comp = valid & ~term;
         const v16f w = sel(comp, alpha * t_old, splat(0.0f));
-        C0[row] += w * g.cr;
-        C1[row] += w * g.cg;
-        C2[row] += w * g.cb;
-        D[row] += w * g.z;
+        C0[row] = fmadd(w, splat(g.cr), C0[row]);
+        C1[row] = fmadd(w, splat(g.cg), C1[row]);
+        C2[row] = fmadd(w, splat(g.cb), C2[row]);
+        D[row] = fmadd(w, splat(g.z), D[row]);
         T[row] = sel(comp, t_new, t_old);
         L[row] = seli(comp, slot, L[row]);
         live[row] &= ~term;
@@ -434,25 +465,26 @@ std::vector<torch::Tensor> backward(torch::Tensor means, torch::Tensor conics, t
         const v16f alpha = sel(oe < ALPHA_MAX, oe, splat(ALPHA_MAX));
         const v16i valid = (sv <= L[row]) & in_x & (power <= 0.0f) & (alpha >= ALPHA_MIN);
         if (!any(valid)) continue;
-        const v16f inv = 1.0f / (1.0f - alpha);
+        const v16f inv = recip(1.0f - alpha);
         const v16f t_before = T[row] * inv;
         const v16f wv = sel(valid, alpha * t_before, splat(0.0f));
         const v16f g0 = G0[row], g1 = G1[row], g2 = G2[row], gdv = GD[row];
-        const v16f gdotc = g0 * g.cr + g1 * g.cg + g2 * g.cb + gdv * g.z;
+        const v16f gdotc = fmadd(gdv, splat(g.z), fmadd(g2, splat(g.cb), fmadd(g1, splat(g.cg), g0 * g.cr)));
         const v16f dl_da = sel(valid & (oe <= ALPHA_MAX), t_before * gdotc - R[row] * inv, splat(0.0f));
-        a_r += wv * g0;
-        a_g += wv * g1;
-        a_bl += wv * g2;
-        a_z += wv * gdv;
-        a_o += dl_da * e;
+        a_r = fmadd(wv, g0, a_r);
+        a_g = fmadd(wv, g1, a_g);
+        a_bl = fmadd(wv, g2, a_bl);
+        a_z = fmadd(wv, gdv, a_z);
+        a_o = fmadd(dl_da, e, a_o);
         const v16f dp = dl_da * alpha;  // dL/dpower (0 where clamped: the clamp passes no gradient)
         const v16f dpx = dp * dx;
+        const v16f dpy = dp * dy;
         pdx += dpx;
-        pdx2 += dpx * dx;
-        pdy += dp * dy;
-        pdxdy += dpx * dy;
-        pdy2 += (dp * dy) * dy;
-        R[row] += wv * gdotc;
+        pdx2 = fmadd(dpx, dx, pdx2);
+        pdy += dpy;
+        pdxdy = fmadd(dpx, splat(dy), pdxdy);
+        pdy2 = fmadd(dpy, splat(dy), pdy2);
+        R[row] = fmadd(wv, gdotc, R[row]);
         T[row] = sel(valid, t_before, T[row]);
       }
       const float s_pdx = hsum(pdx), s_pdy = hsum(pdy);
