@@ -38,6 +38,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("output/bench_slam"), help="where the run folders go")
     ap.add_argument("--timeout", type=float, default=7200.0, help="seconds per run (default 7200)")
     ap.add_argument("--json", type=Path, default=None, help="write the rows as JSON here")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="CPU threads per run (OMP/MKL; default 1: on a shared 2-core machine two OpenMP threads "
+                         "busy-wait and run about 10x slower than one)")
     args = ap.parse_args(argv)
 
     variants = [v for v in args.variants.split(",") if v]
@@ -51,7 +54,7 @@ def main(argv=None) -> int:
     for seq, cfg, ov in jobs:
         for v in variants:
             print(f"[bench_slam] {v} on {seq} ...", flush=True)
-            row = run_one(v, seq, cfg, ov, args.out, args.timeout)
+            row = run_one(v, seq, cfg, ov, args.out, args.timeout, threads=args.threads)
             rows.append(row)
             if row.get("status") != "done":
                 print(f"[bench_slam]   FAILED: {row.get('error', '')[-500:]}", flush=True)

@@ -75,16 +75,24 @@ def tum_job(path: str, camera: Optional[str], frames: int, slam_sets: list[str])
     return f"tum/{p.name}", ROOT / "configs" / "base.yaml", ov + slam_sets
 
 
-def run_one(variant: str, sequence: str, config: Path, overrides: list[str], out_dir: Path, timeout: float) -> dict:
-    """One run of ``scripts/run_slam.py`` in a subprocess -> a benchmark row."""
+def run_one(variant: str, sequence: str, config: Path, overrides: list[str], out_dir: Path, timeout: float,
+            threads: Optional[int] = None) -> dict:
+    """One run of ``scripts/run_slam.py`` in a subprocess -> a benchmark row.
+
+    ``threads``: OMP/MKL threads of the run (its environment; None = inherited).
+    """
     out = out_dir / variant / sequence.replace("/", "_")
     cmd = [sys.executable, str(ROOT / "scripts" / "run_slam.py"), str(config), *overrides, *VARIANTS[variant],
            "--out", str(out), "--no-progress"]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=dict(os.environ))
+    env = dict(os.environ)
+    if threads is not None:
+        env.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=env)
     wall = time.perf_counter() - t0
     row = {"variant": variant, "sequence": sequence, "ate_rmse_m": None, "acc_cm": None, "comp_cm": None,
            "comp_ratio": None, "psnr": None, "fps": None, "peak_mb": None, "frames": None, "wall_s": wall,
+           "threads": threads,
            "out": str(out), "command": " ".join(cmd)}
     mpath = out / "metrics.json"
     if mpath.is_file():

@@ -3,13 +3,18 @@ from __future__ import annotations
 
 import torch
 
-from dgslam.geometry.se3 import inverse
+from dgslam.geometry.se3 import inverse, orthonormalize
 
 Tensor = torch.Tensor
 
 
 class ConstantVelocity:
-    """Predicts ``T_k = T_{k-1} (T_{k-2}^-1 T_{k-1})`` from the last two camera-to-world poses (identity at the start)."""
+    """Predicts ``T_k = T_{k-1} (T_{k-2}^-1 T_{k-1})`` from the last two camera-to-world poses (identity at the start).
+
+    Poses are kept on SE(3) (:func:`orthonormalize` on the way in and out): the extrapolation amplifies any drift of
+    the rotation blocks off SO(3) geometrically (float32 refinements feed it), which blew the trajectory up within
+    ~30 frames of fine-only tracking.
+    """
 
     def __init__(self):
         self.prev: Tensor | None = None
@@ -21,8 +26,8 @@ class ConstantVelocity:
             return torch.eye(4, dtype=torch.float64)
         if self.prev is None:
             return self.last.clone()
-        return self.last @ (inverse(self.prev) @ self.last)
+        return orthonormalize(self.last @ (inverse(self.prev) @ self.last))
 
     def update(self, pose_c2w: Tensor) -> None:
         """Record the pose finally used for the frame just tracked."""
-        self.prev, self.last = self.last, pose_c2w.detach().to(torch.float64).cpu().clone()
+        self.prev, self.last = self.last, orthonormalize(pose_c2w.detach().to(torch.float64).cpu().clone())

@@ -27,7 +27,7 @@ import torch
 
 from dgslam.gaussians.map import GaussianMap
 from dgslam.geometry.camera import Intrinsics
-from dgslam.geometry.se3 import inverse, rotation_angle, se3_exp
+from dgslam.geometry.se3 import inverse, orthonormalize, rotation_angle, se3_exp
 from dgslam.mapping.losses import masked_l1
 from dgslam.render import render_from_config
 from dgslam.render.config import RenderConfig
@@ -121,7 +121,7 @@ class FineTracker:
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
-        refined = inverse(best_T.to(torch.float64).cpu())
+        refined = orthonormalize(inverse(best_T.to(torch.float64).cpu()))  # the map's float32 off SO(3) otherwise
         rel = inverse(coarse) @ refined
         jt = float(rel[:3, 3].norm())
         jr = float(rotation_angle(rel[:3, :3]))
