@@ -119,6 +119,7 @@ tracking:  # fine Gaussian tracking (dgslam.tracking), paper 3.3
   max_jump_translation: 0.05  # metres; refined pose further than this from the coarse pose -> failure, coarse pose kept
   max_jump_rotation: 0.05  # radians; refined rotation further than this from the coarse one -> failure, coarse pose kept
   keyframe_every: 5  # without the front end (frontend.enabled: false): every n-th frame is a keyframe (mapped); every frame is fine-tracked from a constant-velocity start
+  outlier_depth_residual: 0.1  # metres; pixels whose rendered depth at the coarse pose differs from the sensor depth by more than this are left out of fine tracking (dynamic parts the motion mask missed, map holes); 0 = off
   explode_factor: 4.0  # loss above this multiple of the starting loss (or non-finite) -> stop, failure logged
 mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   iters: 40  # optimisation iterations per keyframe (paper: 40)
@@ -139,7 +140,7 @@ mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   lr_sh_rest: 0.000125  # Adam step size of the degree 1..3 SH coefficients
   init_opacity: 0.1  # opacity of a new Gaussian (paper 3.4)
   init_knn: 3  # new Gaussians' scale = mean distance to this many nearest neighbours (paper 3.4)
-  init_scale_factor: 1.0  # the kNN distance is multiplied by this (1 = the paper's rule; smaller = sharper, cheaper renders)
+  init_scale_factor: 0.5  # the kNN distance is multiplied by this (1 = the paper's rule; 0.5: new Gaussians' std is half their spacing, a thinner, more opaque surface: walking_xyz 60 frames, mesh accuracy 4.5 -> 3.5 cm)
   init_scale_min: 0.002  # metres; lower clamp of a new Gaussian's scale
   init_scale_max: 0.1  # metres; upper clamp of a new Gaussian's scale (isolated points)
   first_radius_factor: 0.5  # the first frame's insertion radius is multiplied by this (paper: halved)
@@ -182,6 +183,7 @@ output:  # what a run writes (dgslam.slam)
   mesh_trunc: 0.08  # TSDF truncation distance, metres
   mesh_depth_max: 6.0  # rendered depth beyond this is not fused, metres
   mesh_min_opacity: 0.5  # rendered pixels with accumulated opacity below this are not fused
+  mesh_max_depth_std: 0.2  # metres; rendered pixels whose blended Gaussians' depths spread more than this (std; silhouettes) are not fused; 0 = off
   keyframe_images: -1  # keyframes whose render/input/mask PNGs are written (evenly spread); -1 = all
   preview_images: 4  # side-by-side previews (render | input | mask) of this many keyframes
   log_level: INFO  # log file verbosity (DEBUG, INFO, WARNING)

@@ -24,7 +24,7 @@ class MappingConfig:
     lr_sh_rest: float = 0.000125  # Adam step size of the degree 1..3 SH coefficients
     init_opacity: float = 0.1  # opacity of a new Gaussian (paper 3.4)
     init_knn: int = 3  # new Gaussians' scale = mean distance to this many nearest neighbours (paper 3.4)
-    init_scale_factor: float = 1.0  # the kNN distance is multiplied by this (1 = the paper's rule; smaller = sharper, cheaper renders)
+    init_scale_factor: float = 0.5  # the kNN distance is multiplied by this (1 = the paper's rule; 0.5: new Gaussians' std is half their spacing, a thinner, more opaque surface: walking_xyz 60 frames, mesh accuracy 4.5 -> 3.5 cm)
     init_scale_min: float = 0.002  # metres; lower clamp of a new Gaussian's scale
     init_scale_max: float = 0.1  # metres; upper clamp of a new Gaussian's scale (isolated points)
     first_radius_factor: float = 0.5  # the first frame's insertion radius is multiplied by this (paper: halved)

@@ -54,15 +54,41 @@ def write_mesh_atomic(mesh, path: str | os.PathLike) -> None:
             os.unlink(tmp)
 
 
-def rendered_views(mapper, keyframe_ids: Iterable[int], min_opacity: float):
+def depth_spread(mapper, pose_c2w: Tensor, out) -> Tensor:
+    """``[H, W]`` opacity-weighted standard deviation (metres) of the camera depths of the Gaussians blended at each pixel.
+
+    ``out`` is the map's render at ``pose_c2w`` (its ``alpha``). The centres' camera z and z^2 are rendered as
+    colours, so ``E[z] = sum w z / alpha`` and ``std = sqrt(E[z^2] - E[z]^2)``. Large where a pixel blends surfaces
+    at different depths (silhouettes, where the expected depth is a "curtain" between foreground and background).
+    """
+    from dgslam.geometry.se3 import inverse, transform_points
+    from dgslam.render import render
+
+    gmap = mapper.gmap
+    T = inverse(pose_c2w.to(torch.float64)).to(device=gmap.device, dtype=gmap.dtype)
+    z = transform_points(T, gmap.means.detach())[:, 2]
+    cols = torch.stack([z, z * z, torch.zeros_like(z)], 1)
+    rc = mapper.render_cfg
+    zz = render(gmap, mapper.intr, T, background=torch.zeros(3, dtype=gmap.dtype, device=gmap.device),
+                backend=rc.backend, near=rc.near, sh_degree=rc.sh_degree, colors=cols, detach_gaussians=True)
+    a = out.alpha.clamp_min(1e-6)
+    ez, ez2 = zz.color[0] / a, zz.color[1] / a
+    return (ez2 - ez * ez).clamp_min(0.0).sqrt()
+
+
+def rendered_views(mapper, keyframe_ids: Iterable[int], min_opacity: float, max_depth_std: float = 0.0):
     """Yield ``(color uint8 [H, W, 3], depth float32 [H, W], pose_c2w [4, 4])`` renders of the map at mapped keyframes.
 
-    Pixels whose accumulated opacity is below ``min_opacity`` get depth 0 (not fused).
+    Pixels whose accumulated opacity is below ``min_opacity``, or (``max_depth_std > 0``) whose
+    :func:`depth_spread` exceeds ``max_depth_std`` metres, get depth 0 (not fused).
     """
     for k in keyframe_ids:
         kf = mapper.keyframes[k]
         with torch.no_grad():
             out = mapper.render(kf.pose_c2w)
+            ok = out.alpha >= min_opacity
+            if max_depth_std > 0:
+                ok &= depth_spread(mapper, kf.pose_c2w, out) <= max_depth_std
         color = (out.color.clamp(0, 1).permute(1, 2, 0).cpu().numpy() * 255 + 0.5).astype(np.uint8)
-        depth = torch.where(out.alpha >= min_opacity, out.depth, torch.zeros_like(out.depth)).cpu().numpy()
+        depth = torch.where(ok, out.depth, torch.zeros_like(out.depth)).cpu().numpy()
         yield color, depth.astype(np.float32), kf.pose_c2w.numpy()

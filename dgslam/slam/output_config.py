@@ -13,6 +13,7 @@ class OutputConfig:
     mesh_trunc: float = 0.08  # TSDF truncation distance, metres
     mesh_depth_max: float = 6.0  # rendered depth beyond this is not fused, metres
     mesh_min_opacity: float = 0.5  # rendered pixels with accumulated opacity below this are not fused
+    mesh_max_depth_std: float = 0.2  # metres; rendered pixels whose blended Gaussians' depths spread more than this (std; silhouettes) are not fused; 0 = off
     keyframe_images: int = -1  # keyframes whose render/input/mask PNGs are written (evenly spread); -1 = all
     preview_images: int = 4  # side-by-side previews (render | input | mask) of this many keyframes
     log_level: str = "INFO"  # log file verbosity (DEBUG, INFO, WARNING)

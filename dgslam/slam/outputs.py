@@ -122,7 +122,7 @@ class RunWriter:
             from dgslam.slam.mesh import fuse_tsdf, rendered_views, write_mesh_atomic
 
             t0 = time.perf_counter()
-            mesh = fuse_tsdf(rendered_views(mapper, kf_ids, cfg.output.mesh_min_opacity), mapper.intr,
+            mesh = fuse_tsdf(rendered_views(mapper, kf_ids, cfg.output.mesh_min_opacity, cfg.output.mesh_max_depth_std), mapper.intr,
                              cfg.output.mesh_voxel, cfg.output.mesh_trunc, cfg.output.mesh_depth_max)
             write_mesh_atomic(mesh, self.dir / "mesh.ply")
             mesh_info = {"mesh_vertices": len(mesh.vertices), "mesh_triangles": len(mesh.triangles),

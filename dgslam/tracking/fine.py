@@ -6,9 +6,10 @@ Starting from the coarse (front-end) pose, the world-to-camera pose is refined b
 
     w_color * L1(colour) + w_depth * L1(depth, valid sensor depth only)
 
-over pixels that are static in the motion mask AND reliable (accumulated opacity > ``tau_track``, eq. 8). The
-reliable mask is taken from the render at the starting pose and held fixed, so the losses of all iterates are
-comparable and the lowest-loss pose is kept.
+over pixels that are static in the motion mask AND reliable (accumulated opacity > ``tau_track``, eq. 8) AND, with
+``outlier_depth_residual > 0``, whose rendered depth at the start agrees with the sensor depth within that bound
+(pixels without sensor depth keep their colour term). The reliable mask is taken from the render at the starting
+pose and held fixed, so the losses of all iterates are comparable and the lowest-loss pose is kept.
 
 Fallbacks (each returns the coarse pose with a reason): too few reliable static pixels; the loss exploding
 (non-finite or above ``explode_factor`` x the starting loss); the refined pose jumping further than
@@ -100,6 +101,8 @@ class FineTracker:
             out = render_from_config(gmap, self.intr, T, self.render_cfg, detach_gaussians=True)
             if mask is None:
                 mask = static & (out.alpha.detach() > cfg.opacity_threshold)
+                if cfg.outlier_depth_residual > 0:  # dynamic parts the mask missed, map holes: not the static map
+                    mask &= (depth <= 0) | ((out.depth.detach() - depth).abs() <= cfg.outlier_depth_residual)
                 frac = float(mask.float().mean())
                 if frac < cfg.min_reliable_fraction:
                     return self._fallback(
