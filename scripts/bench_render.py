@@ -15,12 +15,13 @@ the scene (about 300-400 MB before anything is rendered); the table also prints 
 (peak minus the peak measured just before the first render).
 
 Threads: every row uses ``--threads`` torch / OpenMP threads. The children run with ``OMP_WAIT_POLICY=passive``
-by default (``--omp-wait-policy``; ``inherit`` leaves the environment alone). On these shared 2-core machines other
-processes keep the cores busy, and OpenMP's default busy-waiting at the end of every parallel region then costs
-a scheduler time slice per region: measured 2026-12-15 at load ~5.5, 20k Gaussians at 320x240, fwd+bwd, torch
-15.5 s active vs 5.1 s passive, cpu about 1.0-1.5 s active vs 0.13 s passive. Both backends get the same policy;
-each JSON row records it (``omp_wait_policy``) together with the 1-minute load average when the row started
-(``load1``).
+by default (``--omp-wait-policy``; ``inherit`` leaves the environment as it is, ``unset`` in the rows when it has
+none). On these shared 2-core machines other processes keep the cores busy, and libgomp's default spin-then-sleep
+wait at the end of every parallel region then costs about a scheduler time slice per region: measured 2026-12-15 at
+load 5-7, 20k Gaussians at 320x240, fwd+bwd: torch about 19 s unset vs 5-6 s passive, cpu about 1.3-1.5 s unset vs
+0.13 s passive. ``active`` (spin forever) is worse still (a cpu row did not finish in 8 minutes). Both backends get
+the same policy; each JSON row records it (``omp_wait_policy``) together with the 1-minute load average when the
+row started (``load1``).
 
 Example::
 
