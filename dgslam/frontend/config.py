@@ -52,7 +52,7 @@ class FrontendConfig:
     ba_disp_damping: float = 1e-4  # added to the inverse-depth diagonal (with DROID's eta when the operator gives it)
     ba_fixed_poses: int = 1  # the oldest poses of every BA window are held fixed (the gauge)
     ba_huber: float = 1.0  # 1/8-grid pixels; residuals (target - induced) beyond this are down-weighted by Huber's rule before each BA (0 = off)
-    depth_prior_weight: float = 1.0  # alpha of the RGB-D prior alpha (1/D - d)^2, relative to squared grid-pixel residuals, per (1/m)^2
+    depth_prior_weight: float = 1000.0  # alpha of the RGB-D prior alpha (1/D - d)^2, relative to squared grid-pixel residuals, per (1/m)^2 (1000: a 1 % error at 3 m weighs like 0.1 px; rotation-heavy motion leaves depth to the sensor)
     depth_cell_min_valid: float = 0.5  # a grid cell gets a sensor-depth prior when at least this fraction of its pixels has depth
     depth_cell_max_spread: float = 0.1  # ... and its pixels' inverse depths spread by at most this fraction of their mean
     min_depth: float = 0.1  # metres; points closer to a camera are not valid correspondences
