@@ -22,6 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import dgslam  # noqa: E402,F401  (first: it sets OMP_WAIT_POLICY before torch's OpenMP loads)
 import torch  # noqa: E402
 
 from dgslam.render.check import SCENE_SIZES, compare_backends, format_report  # noqa: E402

@@ -25,6 +25,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
+import dgslam  # noqa: E402,F401  (first: it sets OMP_WAIT_POLICY before torch's OpenMP loads)
 import torch  # noqa: E402
 
 from dgslam.masks.evaluate import MASK_KINDS, MaskCounts, evaluate_sequence, mask_grid  # noqa: E402
