@@ -16,7 +16,7 @@ class MappingConfig:
     w_depth: float = 0.1  # lambda_3 of paper eq. 11 (depth L1, metres)
     ssim_window: int = 11  # SSIM Gaussian window size, pixels
     ssim_sigma: float = 1.5  # SSIM Gaussian window standard deviation, pixels
-    lr_means: float = 0.0001  # Adam step size of the Gaussian centres, metres
+    lr_means: float = 0.001  # Adam step size of the Gaussian centres, metres (3DGS: 1.6e-4 x scene extent, ~1e-3 for a room; at 1e-4 the 40 iterations move a centre at most 4 mm and the map keeps a ~1 cm depth bias that pulls fine tracking)
     lr_log_scales: float = 0.001  # Adam step size of the log standard deviations
     lr_quats: float = 0.001  # Adam step size of the (unnormalised) quaternions
     lr_opacity_logits: float = 0.05  # Adam step size of the opacity logits
