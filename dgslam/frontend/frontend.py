@@ -234,7 +234,7 @@ class Frontend:
     def _predict_pose(self) -> Tensor:
         last = self._prev_cw[-1]
         if self.cfg.motion_model == "constant_velocity" and len(self._prev_cw) >= 2:
-            return se3.orthonormalize((last @ se3.inverse(self._prev_cw[-2])) @ last)
+            return se3.extrapolate_constant_velocity(self._prev_cw[-2], last)
         return last.clone()
 
     def _finish(self, idx: int, pose_cw: Tensor, is_kf: bool, kf_id: int, flow: float) -> TrackResult:

@@ -157,6 +157,15 @@ def orthonormalize(T: Tensor) -> Tensor:
     return make_pose((U * S[..., None, :]) @ Vh, t)
 
 
+def extrapolate_constant_velocity(prev: Tensor, last: Tensor) -> Tensor:
+    """Constant-velocity prediction ``last @ prev^-1 @ last`` (``[..., 4, 4]``), re-projected onto SE(3).
+
+    The same expression repeats the last relative motion for camera-to-world and for world-to-camera poses
+    (inverting all three gives the other convention's formula), so both front end and SLAM loop use it.
+    """
+    return orthonormalize(last @ inverse(prev) @ last)
+
+
 def retract_left(T: Tensor, xi: Tensor) -> Tensor:
     """The project's perturbation: ``exp(xi) @ T``."""
     return se3_exp(xi) @ T

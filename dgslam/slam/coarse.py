@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import torch
 
-from dgslam.geometry.se3 import inverse, orthonormalize
+from dgslam.geometry.se3 import extrapolate_constant_velocity, orthonormalize
 
 Tensor = torch.Tensor
 
@@ -26,7 +26,7 @@ class ConstantVelocity:
             return torch.eye(4, dtype=torch.float64)
         if self.prev is None:
             return self.last.clone()
-        return orthonormalize(self.last @ (inverse(self.prev) @ self.last))
+        return extrapolate_constant_velocity(self.prev, self.last)
 
     def update(self, pose_c2w: Tensor) -> None:
         """Record the pose finally used for the frame just tracked."""
