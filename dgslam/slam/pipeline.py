@@ -203,6 +203,10 @@ class DGSLAM:
                 pose = tracking.pose_c2w
                 self.frontend.set_keyframe_pose(frame.index, pose)
                 self.online_poses[-1] = pose
+                # the depth-warp mask again from the refined pose (as the constant-velocity path does): it is what
+                # the map and the front end's later bundle adjustments of this keyframe see
+                res = self._motion_mask(depth, pose, sem)
+                self.frontend.set_static_mask(frame.index, ~res.fused)
         # earlier keyframes still in the front end's window may have moved in its BA: map with their latest poses
         live = self._frontend_keyframes()
         for k in self.kf_order:
