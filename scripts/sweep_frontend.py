@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -23,9 +22,8 @@ import torch  # noqa: E402
 from dgslam.config import ConfigError, load_typed  # noqa: E402
 from dgslam.eval.ate import ate  # noqa: E402
 from dgslam.eval.trajectory import Trajectory  # noqa: E402
-from dgslam.frontend.benchmark import load, tum_camera  # noqa: E402
+from dgslam.frontend.benchmark import load, track_sequence, tum_camera  # noqa: E402
 from dgslam.frontend.config import FrontendConfig  # noqa: E402
-from dgslam.frontend.frontend import Frontend  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -43,12 +41,7 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     seq = load(args.folder, args.folder.name, tum_camera(args.folder, args.camera), tuple(args.resize), True, -1, False)
-    fe = Frontend(cfg, seq.frames[0].intrinsics, torch.device("cpu"))
-    t0 = time.perf_counter()
-    for f in seq.frames:
-        fe.track(f, None)
-    poses = fe.finalize().cpu().numpy()
-    dt = time.perf_counter() - t0
+    fe, poses, dt = track_sequence(seq, cfg, torch.device("cpu"), use_masks=False, progress=False)
     ts = np.array([f.timestamp for f in seq.frames])
     res = ate(seq.gt, Trajectory(ts, poses), align="se3")
     kfs = fe.all_keyframe_ids()

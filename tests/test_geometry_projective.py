@@ -127,8 +127,8 @@ def test_orthonormalize_stops_constant_velocity_drift():
     def run(project):
         prev, last = noisy, step @ noisy
         for _ in range(60):
-            nxt = (last @ se3.inverse(prev)) @ last
-            prev, last = last, (se3.orthonormalize(nxt) if project else nxt)
+            nxt = se3.extrapolate_constant_velocity(prev, last) if project else (last @ se3.inverse(prev)) @ last
+            prev, last = last, nxt
         return last
 
     e = orth_err(run(False))

@@ -99,8 +99,12 @@ def _ate(seq: LoadedSequence, poses: np.ndarray) -> float:
     return float(ate(seq.gt, est, align="se3").stats["rmse"])
 
 
-def run_frontend(seq: LoadedSequence, cfg: FrontendConfig, device: torch.device, use_masks: bool,
-                 progress: bool = True) -> Row:
+def track_sequence(seq: LoadedSequence, cfg: FrontendConfig, device: torch.device, use_masks: bool,
+                   progress: bool = True) -> tuple[Frontend, np.ndarray, float]:
+    """Run the front end over every frame (with the GT static masks when ``use_masks``) and finalize.
+
+    Returns (the front end, camera-to-world poses ``[N, 4, 4]`` of every frame, seconds spent).
+    """
     from tqdm import tqdm
 
     fe = Frontend(cfg, seq.frames[0].intrinsics, device)
@@ -113,7 +117,12 @@ def run_frontend(seq: LoadedSequence, cfg: FrontendConfig, device: torch.device,
             static = torch.from_numpy(~seq.dynamic[k])
         fe.track(f, static)
     poses = fe.finalize().cpu().numpy()
-    dt = time.perf_counter() - t0
+    return fe, poses, time.perf_counter() - t0
+
+
+def run_frontend(seq: LoadedSequence, cfg: FrontendConfig, device: torch.device, use_masks: bool,
+                 progress: bool = True) -> Row:
+    fe, poses, dt = track_sequence(seq, cfg, device, use_masks, progress)
     n = len(seq.frames)
     tm = fe.timings
     fin = dt - (tm["flow"] + tm["ba"] + tm["other"])  # finalize (global BA, filler)
