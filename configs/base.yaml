@@ -41,6 +41,11 @@ masks:  # motion masks (dgslam.masks), paper 3.2
   segment_fill: true  # grow the warp mask over depth-continuous segments it mostly covers (our addition, dgslam/masks/segments.py); false = the paper's mask
   segment_jump: 0.03  # dimensionless; neighbours whose depths differ by more than this fraction belong to different segments
   segment_fraction: 0.3  # dimensionless in (0, 1]; a segment is filled when this fraction of its voted pixels is marked
+  propagate: true  # carry the window keyframes' fresh detections onto surfaces of keyframe i still where they were (our addition, dgslam/masks/propagate.py); false = the paper's mask
+  propagate_tolerance: 0.06  # dimensionless fraction of the warped depth; |D_j - z_ij| within it counts as the same surface
+  propagate_max_age: 8  # keyframes; a carried label lives at most this many keyframes past its last direct evidence
+  every_frame: true  # SLAM loop: give every frame (not only keyframes) its motion mask, warped from its constant-velocity predicted pose, for the front end's pose-only BA; false = the semantic prior only
+  refresh_previous: true  # SLAM loop: when a keyframe is added, re-judge the last `window` keyframes with it as a later associated keyframe (masks only grow); false = each keyframe's mask is final when made
   dilation: 0  # pixels; radius of the square dilation of the fused mask (full resolution)
   ba_reduce: mean  # 1/8-resolution static weight of a cell: fraction of static pixels (mean) or 1 only if all are static (min)
   semantic:  # the semantic prior M_sg
@@ -71,6 +76,7 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
     max_reflows: 1  # times a pair's flow may be recomputed from newer induced coords
     retry_zero_below: 0.25  # mean cell weight in [0, 1] below which a pair is also flowed from zero motion (the better kept); 0 = never
   filter_thresh: 12.0  # working-res pixels; a frame becomes a keyframe candidate when its mean flow to the last keyframe exceeds this
+  max_keyframe_gap: 10  # frames; a frame this many frames after the last keyframe becomes a keyframe candidate whatever its flow (0 = flow only): non-keyframes are placed against one keyframe only, which gets weak as movers cross the view
   keyframe_thresh: 2.0  # 1/8-grid pixels; the second-newest keyframe is removed when its flow distance to the one before is below this
   beta: 0.3  # weight of the full flow vs the translation-only flow in the flow distance (DROID's beta)
   motion_model: constant_velocity  # initial pose of a new frame: extrapolate the last motion, or repeat the last pose

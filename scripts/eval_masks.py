@@ -35,9 +35,27 @@ from dgslam.utils.cli import resolve_device  # noqa: E402
 from dgslam.utils.io import write_image_atomic, write_json_atomic  # noqa: E402
 
 
-def frontend_poses(seq, cfg, device) -> tuple[np.ndarray, float]:
-    """Camera-to-world poses ``[N, 4, 4]`` of every frame from the front end (no masks), and its seconds."""
+def frontend_poses(seq, cfg, device, cache_dir: Path | None = None) -> tuple[np.ndarray, float]:
+    """Camera-to-world poses ``[N, 4, 4]`` of every frame from the front end (no masks), and its seconds.
+
+    With ``cache_dir``, the poses are kept in ``<cache_dir>/<sequence>_<frames>_<hash of cfg.frontend>.npy``
+    and read back on the next call with the same sequence, frame count and front-end config (the masks
+    config does not enter: the front end runs without masks here); the seconds are then 0.
+    """
+    import dataclasses
+    import hashlib
+    import json
+
     from dgslam.frontend.frontend import Frontend
+
+    cache = None
+    if cache_dir is not None:
+        key = hashlib.sha1(json.dumps(dataclasses.asdict(cfg.frontend), sort_keys=True, default=str).encode()).hexdigest()[:12]
+        cache = Path(cache_dir).expanduser() / f"{Path(seq.path).name}_{len(seq)}_{key}.npy"
+        if cache.is_file():
+            poses = np.load(cache)
+            if poses.shape == (len(seq), 4, 4):
+                return poses, 0.0
 
     fe = Frontend(cfg.frontend, seq.intrinsics, device)
     t0 = time.perf_counter()
@@ -48,7 +66,13 @@ def frontend_poses(seq, cfg, device) -> tuple[np.ndarray, float]:
     poses = fe.finalize().cpu().numpy()
     if poses.shape[0] != len(seq):
         raise RuntimeError(f"frontend returned {poses.shape[0]} poses for {len(seq)} frames")
-    return poses, time.perf_counter() - t0
+    sec = time.perf_counter() - t0
+    if cache is not None:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cache.with_name(cache.name + ".tmp.npy")
+        np.save(tmp, poses)
+        tmp.replace(cache)
+    return poses, sec
 
 
 def _fmt(x: float) -> str:
@@ -71,6 +95,9 @@ def main() -> int:
     ap.add_argument("--seq", action="append", default=[], type=Path, help="also score this TUM-layout folder (needs dynamic_mask/)")
     ap.add_argument("--device", default="cpu", help="cpu | cuda | auto")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (1 is fastest on a busy 2-core machine)")
+    ap.add_argument("--poses-cache", type=Path, default=None,
+                    help="keep the front-end poses here and reuse them on the next run with the same front-end config "
+                         "(e.g. ~/.cache/dgslam/frontend_poses); default: always recompute")
     ap.add_argument("--compare-prior", action="store_true",
                     help="also print IoU of the configured semantic provider against the generator's semantic_mask/ (people)")
     ap.add_argument("overrides", nargs="*", metavar="section.key=value", help="config overrides, e.g. masks.residual=relative")
@@ -114,7 +141,7 @@ def main() -> int:
                 poses = seq.ground_truth.poses
             else:
                 try:
-                    poses, sec = frontend_poses(seq, cfg, device)
+                    poses, sec = frontend_poses(seq, cfg, device, args.poses_cache)
                 except Exception as e:  # noqa: BLE001 - report and go on with the other sequences
                     print(f"{name} [frontend]: the front end failed ({type(e).__name__}: {str(e)[:200]}); no rows", flush=True)
                     failed.append((name, kind))

@@ -165,3 +165,14 @@ def test_set_keyframe_pose_and_global_ba():
     T[0, 3] += 0.5
     fe.set_keyframe_pose(k, T)
     torch.testing.assert_close(fe.keyframe_pose(k), T)
+
+
+def test_max_keyframe_gap_forces_keyframes():
+    """With a motion filter that never fires, keyframes come every max_keyframe_gap frames (0: only the first)."""
+    poses = _trajectory(14)
+    frames = _frames(poses)
+    _, res_gap, est = _run(_cfg(filter_thresh=1e9, max_keyframe_gap=4), OracleUpdate(poses), frames)
+    assert [r.frame_index for r in res_gap if r.is_keyframe] == [0, 4, 8, 12]
+    assert _max_err(est, poses) < 2e-3
+    _, res_none, _ = _run(_cfg(filter_thresh=1e9, max_keyframe_gap=0), OracleUpdate(poses), frames)
+    assert [r.frame_index for r in res_none if r.is_keyframe] == [0]

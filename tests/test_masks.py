@@ -1,4 +1,5 @@
 """Depth-warp masks, window logic, fusion and the 1/8-resolution weights (dgslam.masks), on hand-made depth maps."""
+import dataclasses
 import math
 
 import numpy as np
@@ -334,3 +335,67 @@ def test_segment_fill_completes_a_free_object_and_does_not_leak():
     right = obj & (np.arange(64) > 31)[None]
     assert not out[:, 31].any() and out[right].all()
     assert np.array_equal(out[obj & ~right], (seed & (D2 > 0))[obj & ~right])  # the left part is cut off: only its seed
+
+
+def test_propagation_carries_labels_over_a_self_overlapping_object():
+    """A slowly moving box overlaps itself: the warp sees only its leading strip, the carried labels the rest."""
+    T = pose()
+    then, now = (1.5, -0.6, -0.2, -0.3, 0.3), (1.5, -0.5, -0.1, -0.3, 0.3)
+    D_then, D_i = render(T, [WALL, then]).float(), render(T, [WALL, now]).float()
+    gt_now, gt_then = render(T, [now]) > 0, render(T, [then]) > 0
+    cfg = MasksConfig(window=1, segment_fill=False, search_radius=0, propagate_tolerance=0.03, propagate_max_age=3)
+    gen = MotionMaskGenerator(cfg, INTR)
+    plain = gen.keyframe_mask(D_i, T, [(D_then, T)])
+    assert plain.warp.any() and (plain.warp & ~gt_now).sum() == 0 and plain.warp.sum() < 0.5 * gt_now.sum()
+    # the earlier keyframe had the box marked (direct evidence, age 0): now all of it is
+    r = gen.keyframe_mask(D_i, T, [(D_then, T, gt_then)])
+    assert torch.equal(r.warp, gt_now)
+    # ages: 0 on the leading strip (seen by the warp), 1 on the carried part, -1 elsewhere (revealed wall included)
+    assert torch.equal(r.age == 0, plain.warp) and torch.equal(r.age == 1, gt_now & ~plain.warp)
+    assert (r.age[~gt_now] == -1).all()
+    # a label at max_age is not carried further; with propagate off, or without ages, nothing is carried
+    old = torch.where(gt_then, 3, -1)
+    assert torch.equal(gen.keyframe_mask(D_i, T, [(D_then, T, old)]).warp, plain.warp)
+    off = MotionMaskGenerator(dataclasses.replace(cfg, propagate=False), INTR)
+    assert torch.equal(off.keyframe_mask(D_i, T, [(D_then, T, gt_then)]).warp, plain.warp)
+    # the semantic prior is direct evidence: age 0
+    sem = torch.zeros_like(gt_now)
+    sem[0:3, 0:3] = True
+    assert (gen.keyframe_mask(D_i, T, [(D_then, T, gt_then)], sem).age[0:3, 0:3] == 0).all()
+
+
+def test_propagation_does_not_carry_onto_revealed_background():
+    """The box left: the wall now seen where it stood lies behind the box's surface in j, so it is not labelled."""
+    T = pose()
+    then, now = (1.5, -0.6, -0.2, -0.3, 0.3), (1.5, 0.3, 0.7, -0.3, 0.3)
+    D_then, D_i = render(T, [WALL, then]).float(), render(T, [WALL, now]).float()
+    gt_now, gt_then = render(T, [now]) > 0, render(T, [then]) > 0
+    gen = MotionMaskGenerator(MasksConfig(window=1, segment_fill=False), INTR)
+    r = gen.keyframe_mask(D_i, T, [(D_then, T, gt_then)])
+    assert torch.equal(r.warp, gt_now)
+
+
+@pytest.mark.parametrize("tol,max_age", [(0.03, 2), (0.2, 5)])
+def test_propagation_matches_loop_reference(tol, max_age):
+    from dgslam.masks.propagate import propagate_labels, propagate_labels_reference
+
+    g = torch.Generator().manual_seed(3)
+    Ti = pose(0.05, -0.02, 0.01, 0.01, -0.02, 0.005)
+    Tj = torch.stack([pose(), pose(-0.04, 0.03, 0.0, 0.0, 0.03, 0.0)])
+    scene = [WALL, (1.5, -0.5, -0.1, -0.3, 0.3), (2.2, 0.2, 0.6, -0.2, 0.4)]
+    D_i = render(Ti, scene).float()
+    D_i[5:8, 5:9] = 0  # invalid depth
+    D_j = torch.stack([render(t, scene) for t in Tj]).float()
+    ages = torch.randint(-1, max_age + 1, D_j.shape, generator=g)
+    fast = propagate_labels(D_i, Ti, D_j, Tj, ages, INTR, tol, max_age)
+    slow = propagate_labels_reference(D_i, Ti, D_j, Tj, ages, INTR, tol, max_age)
+    assert torch.equal(fast, slow)
+    assert (fast >= 1).any() and (fast == -1).any() and (fast <= max_age).all()
+
+
+def test_mask_ages_are_integers_without_a_window():
+    """The first keyframe's ages: -1 (static) except the semantic prior (0), as int64 like every other keyframe's."""
+    sem = torch.zeros(48, 64, dtype=torch.bool)
+    sem[:4, :4] = True
+    r = MotionMaskGenerator(MasksConfig(), INTR).keyframe_mask(render(pose(), [WALL]).float(), pose(), [], sem)
+    assert r.age.dtype == torch.int64 and torch.equal(r.age == 0, sem) and (r.age[~sem] == -1).all()

@@ -31,6 +31,7 @@ class FrontendConfig:
     classical: ClassicalFlowConfig = field(default_factory=ClassicalFlowConfig)  # the weight-free flow operator (dgslam.frontend.classical)
     # --- motion filter and keyframes (DROID-SLAM's TUM settings as the start; its grid-pixel thresholds x 8 where in working-res px)
     filter_thresh: float = 12.0  # working-res pixels; a frame becomes a keyframe candidate when its mean flow to the last keyframe exceeds this
+    max_keyframe_gap: int = 10  # frames; a frame this many frames after the last keyframe becomes a keyframe candidate whatever its flow (0 = flow only): non-keyframes are placed against one keyframe only, which gets weak as movers cross the view
     keyframe_thresh: float = 2.0  # 1/8-grid pixels; the second-newest keyframe is removed when its flow distance to the one before is below this
     beta: float = 0.3  # weight of the full flow vs the translation-only flow in the flow distance (DROID's beta)
     motion_model: Literal["constant_velocity", "static"] = "constant_velocity"  # initial pose of a new frame: extrapolate the last motion, or repeat the last pose

@@ -19,6 +19,7 @@ the CPU (no randomness; ties broken by stable sorts).
 """
 from __future__ import annotations
 
+import bisect
 import time
 from collections import defaultdict
 from dataclasses import dataclass
@@ -149,6 +150,9 @@ class Frontend:
             last = self.kf_order[-1]
             tf = time.perf_counter()
             admit = self.filter.admit(self.op, last, idx)
+            gap = self.cfg.max_keyframe_gap
+            # frames tracked since the last keyframe, this one included (self.frames is sorted)
+            admit = admit or (gap > 0 and len(self.frames) - bisect.bisect_left(self.frames, last) >= gap)
             self.timings["flow"] += time.perf_counter() - tf
             init = self._predict_pose()
             if admit:

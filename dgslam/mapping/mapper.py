@@ -89,6 +89,14 @@ class Mapper:
         if frame_index in self.keyframes:
             self.keyframes[frame_index].pose_c2w = pose_c2w.detach().to(torch.float64).cpu()
 
+    def update_static(self, frame_index: int, static: Tensor) -> None:
+        """Replace the static mask ``[h, w]`` bool (map resolution) of a mapped keyframe (its motion mask was re-judged)."""
+        if frame_index in self.keyframes:
+            kf = self.keyframes[frame_index]
+            if tuple(static.shape) != tuple(kf.static.shape):
+                raise ValueError(f"keyframe {frame_index}: static mask {list(static.shape)}, expected {list(kf.static.shape)}")
+            kf.static = static.to(kf.static.device, torch.bool)
+
     def _remove(self, mask: Tensor) -> int:
         n = int(mask.sum())
         if n:

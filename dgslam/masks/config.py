@@ -31,6 +31,11 @@ class MasksConfig:
     segment_fill: bool = True  # grow the warp mask over depth-continuous segments it mostly covers (our addition, dgslam/masks/segments.py); false = the paper's mask
     segment_jump: float = 0.03  # dimensionless; neighbours whose depths differ by more than this fraction belong to different segments
     segment_fraction: float = 0.3  # dimensionless in (0, 1]; a segment is filled when this fraction of its voted pixels is marked
+    propagate: bool = True  # carry the window keyframes' fresh detections onto surfaces of keyframe i still where they were (our addition, dgslam/masks/propagate.py); false = the paper's mask
+    propagate_tolerance: float = 0.06  # dimensionless fraction of the warped depth; |D_j - z_ij| within it counts as the same surface
+    propagate_max_age: int = 8  # keyframes; a carried label lives at most this many keyframes past its last direct evidence
+    every_frame: bool = True  # SLAM loop: give every frame (not only keyframes) its motion mask, warped from its constant-velocity predicted pose, for the front end's pose-only BA; false = the semantic prior only
+    refresh_previous: bool = True  # SLAM loop: when a keyframe is added, re-judge the last `window` keyframes with it as a later associated keyframe (masks only grow); false = each keyframe's mask is final when made
     dilation: int = 0  # pixels; radius of the square dilation of the fused mask (full resolution)
     ba_reduce: Literal["mean", "min"] = "mean"  # 1/8-resolution static weight of a cell: fraction of static pixels (mean) or 1 only if all are static (min)
     semantic: SemanticConfig = field(default_factory=SemanticConfig)  # the semantic prior M_sg

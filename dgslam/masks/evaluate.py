@@ -2,7 +2,7 @@
 
 Protocol (:func:`evaluate_sequence`): keyframes are every ``kf_stride``-th frame (0, s, 2s, ...);
 keyframe k is warped into the previous ``min(masks.window, k)`` keyframes, as the SLAM loop does
-with its window. Keyframe 0 has no window and is not scored. For each scored keyframe three masks
+with its window, and inherits their labels (``masks.propagate``). Keyframe 0 has no window and is not scored. For each scored keyframe three masks
 are compared with ``<seq>/dynamic_mask/<frame>.png`` (255 = sees a moving object): ``semantic``
 (the provider's prior alone), ``warp`` (the window-combined depth-warp mask alone) and ``fused``
 (eq. 6, with ``masks.dilation``). Counts are pooled over all scored frames and taken over the
@@ -128,9 +128,9 @@ def evaluate_sequence(
         if not torch.isfinite(T).all():
             raise ValueError(f"{seq.path}: frame {k} ({frame.name}) has no pose to warp with")
         depth = torch.from_numpy(np.ascontiguousarray(frame.depth))
+        sem = provider.mask(frame.name, frame.rgb, frame.depth.shape)
+        res = gen.keyframe_mask(depth, T, window, sem)
         if window:
-            sem = provider.mask(frame.name, frame.rgb, frame.depth.shape)
-            res = gen.keyframe_mask(depth, T, window, sem)
             gt = read_gt_dynamic(Path(seq.path), frame.name, frame.depth.shape)
             valid = frame.depth > 0
             masks = {"semantic": res.semantic.cpu().numpy(), "warp": res.warp.cpu().numpy(), "fused": res.fused.cpu().numpy()}
@@ -140,7 +140,7 @@ def evaluate_sequence(
                 extra(k, masks["semantic"], frame)
             if k in grid_frames:
                 score.samples.append(GridSample(frame.name, frame.rgb, frame.depth, masks["warp"], masks["semantic"], masks["fused"], gt))
-        window.append((depth.to(device), T))
+        window.append((depth.to(device), T, res.age))
         window = window[-cfg.window:]
     return score
 

@@ -62,6 +62,11 @@ def fill_segments(dynamic: np.ndarray, voted: np.ndarray, depth: np.ndarray, rel
         ``[H, W]`` bool, ``dynamic`` plus the filled segments.
     """
     labels, n = depth_segments(depth, rel_jump)
+    return fill_labelled(dynamic, voted, labels, n, min_fraction)
+
+
+def fill_labelled(dynamic: np.ndarray, voted: np.ndarray, labels: np.ndarray, n: int, min_fraction: float) -> np.ndarray:
+    """:func:`fill_segments` over segments already computed by :func:`depth_segments` (``labels [H, W]``, ``n``)."""
     if n == 0:
         return dynamic.copy()
     inside = labels >= 0

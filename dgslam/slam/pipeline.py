@@ -2,8 +2,9 @@
 
 Per frame (:meth:`DGSLAM.step`):
 
-1. the semantic prior of the frame (``Frame.semantic`` if the loader set it, else the provider), passed to the
-   front end as its first static mask;
+1. the semantic prior of the frame (``Frame.semantic`` if the loader set it, else the provider), united (with
+   ``masks.every_frame``, once there is a keyframe) with the frame's motion mask from its constant-velocity
+   predicted pose, passed to the front end as the frame's static mask;
 2. the front end's coarse pose (DROID-style VO, :class:`dgslam.frontend.frontend.Frontend`); for a new keyframe
    it calls back after its first BA round and gets the keyframe's motion mask (depth warp over the last
    ``masks.window`` keyframes, united with the prior), used by its remaining BA rounds;
@@ -29,6 +30,7 @@ import numpy as np
 import torch
 
 from dgslam.data.frame import Frame
+from dgslam.geometry import se3
 from dgslam.geometry.camera import Intrinsics
 from dgslam.mapping.keyframe import MapKeyframe, downscale_images, downscale_intrinsics
 from dgslam.mapping.mapper import Mapper, MappingStats
@@ -119,6 +121,7 @@ class DGSLAM:
         self.kf_depth: dict[int, Tensor] = {}  # Frame.index -> full-resolution depth (mask windows)
         self.kf_pose: dict[int, Tensor] = {}  # Frame.index -> latest known camera-to-world pose
         self.dynamic_masks: dict[int, Tensor] = {}  # Frame.index -> [H, W] bool fused motion mask (True = dynamic)
+        self.kf_age: dict[int, Tensor] = {}  # Frame.index -> [H, W] bool label ages (MaskResult.age), for propagation
         self.keyframes: list[KeyframeInfo] = []
         self.timing = {"frontend": 0.0, "masks": 0.0, "tracking": 0.0, "mapping": 0.0, "finish": 0.0}
 
@@ -145,9 +148,15 @@ class DGSLAM:
     def _frontend_keyframes(self) -> set[int]:
         return set(int(k) for k in self.frontend.keyframe_ids())
 
+    def _predict_pose(self) -> Tensor:
+        """Constant-velocity camera-to-world prediction for the next frame from the online poses ``[4, 4]``."""
+        if len(self.online_poses) >= 2:
+            return se3.extrapolate_constant_velocity(self.online_poses[-2], self.online_poses[-1])
+        return self.online_poses[-1].clone()
+
     def _motion_mask(self, depth: Tensor, pose: Tensor, sem: Optional[Tensor]):
         t0 = time.perf_counter()
-        window = [(self.kf_depth[p], self._pose_of_kf(p)) for p in self.kf_order[-self.cfg.masks.window:]]
+        window = [(self.kf_depth[p], self._pose_of_kf(p), self.kf_age[p]) for p in self.kf_order[-self.cfg.masks.window:]]
         res = self.mask_gen.keyframe_mask(depth, pose, window, sem)
         self.timing["masks"] += time.perf_counter() - t0
         return res
@@ -185,6 +194,11 @@ class DGSLAM:
 
         t0, m0 = time.perf_counter(), self.timing["masks"]
         static0 = None if sem is None else ~sem
+        if self.cfg.masks.every_frame and self.kf_order:
+            # the frame's own motion mask from its predicted pose: the front end's pose-only BA of a non-keyframe
+            # (and a new keyframe's first BA round) then ignores objects that moved into parts of the image the
+            # keyframe's mask called static
+            static0 = ~self._motion_mask(depth, self._predict_pose(), sem).fused
         tr = self.frontend.track(frame, static_mask=static0, mask_callback=mask_callback)
         self.timing["frontend"] += time.perf_counter() - t0 - (self.timing["masks"] - m0)
         pose = torch.as_tensor(tr.pose_c2w).to(torch.float64).cpu()
@@ -213,7 +227,7 @@ class DGSLAM:
             if k in live:
                 self.kf_pose[k] = torch.as_tensor(self.frontend.keyframe_pose(k)).to(torch.float64).cpu()
                 self.mapper.update_pose(k, self.kf_pose[k])
-        self._map(frame, rgb, depth, res.fused, pose, coarse, tracking)
+        self._map(frame, rgb, depth, res, pose, coarse, tracking)
 
     def _step_constant_velocity(self, pos: int, frame: Frame, rgb: Tensor, depth: Tensor, sem: Optional[Tensor]) -> None:
         coarse = self.cv.predict()
@@ -229,7 +243,7 @@ class DGSLAM:
         if pos % max(1, self.cfg.tracking.keyframe_every) == 0:
             if tracking is not None and tracking.refined:
                 res = self._motion_mask(depth, pose, sem)
-            self._map(frame, rgb, depth, res.fused, pose, coarse, tracking)
+            self._map(frame, rgb, depth, res, pose, coarse, tracking)
 
     def _fine(self, index: int, rgb: Tensor, depth: Tensor, static: Tensor, pose: Tensor) -> TrackingResult:
         t0 = time.perf_counter()
@@ -238,7 +252,36 @@ class DGSLAM:
         self.timing["tracking"] += time.perf_counter() - t0
         return out
 
-    def _map(self, frame, rgb, depth, dynamic, pose, coarse, tracking) -> None:
+    def _refresh_masks(self, depth: Tensor, pose: Tensor, masks) -> None:
+        """``masks.refresh_previous``: re-judge the last ``masks.window`` keyframes with the new keyframe as a later
+        associated keyframe (the depth warp is symmetric in time: a point of keyframe p in front of what the new
+        keyframe sees moved too). The first keyframe, which had no window, gets its depth-warp mask this way. Masks only
+        grow (the old one is kept inside the new); the front end's later BAs and the mapper's window use the result."""
+        if not (self.cfg.masks.refresh_previous and self.cfg.masks.use_depth_warp):
+            return
+        t0 = time.perf_counter()
+        recent = self.kf_order[-self.cfg.masks.window:]
+        live = self._frontend_keyframes() if self.frontend is not None else set()
+        new_entry = (depth, pose, masks.age)
+        for p in recent:
+            others = [(self.kf_depth[q], self._pose_of_kf(q), self.kf_age[q]) for q in recent if q != p]
+            res = self.mask_gen.keyframe_mask(self.kf_depth[p], self._pose_of_kf(p), others + [new_entry])
+            grown = res.fused | self.dynamic_masks[p]
+            if torch.equal(grown, self.dynamic_masks[p]):
+                continue
+            self.dynamic_masks[p] = grown
+            old = self.kf_age[p]
+            self.kf_age[p] = torch.where((old >= 0) & ((res.age < 0) | (old < res.age)), old, res.age)
+            if p in live:
+                self.frontend.set_static_mask(p, ~grown)
+            factor = self.cfg.mapping.downscale
+            _, _, s = downscale_images(torch.zeros(3, *depth.shape, device=depth.device), depth, ~grown, factor)
+            self.mapper.update_static(p, s)
+        self.timing["masks"] += time.perf_counter() - t0
+
+    def _map(self, frame, rgb, depth, masks, pose, coarse, tracking) -> None:
+        dynamic = masks.fused
+        self._refresh_masks(depth, pose, masks)
         t0 = time.perf_counter()
         r, d, s = downscale_images(rgb, depth, ~dynamic, self.cfg.mapping.downscale)
         stats = self.mapper.map_keyframe(MapKeyframe(frame.index, r, d, s, pose))
@@ -248,9 +291,11 @@ class DGSLAM:
         self.kf_depth[k] = depth
         self.kf_pose[k] = pose
         self.dynamic_masks[k] = dynamic
-        # only the last masks.window keyframes' depths are needed for later masks
+        self.kf_age[k] = masks.age
+        # only the last masks.window keyframes' depths and fresh labels are needed for later masks
         for p in self.kf_order[: -self.cfg.masks.window]:
             self.kf_depth.pop(p, None)
+            self.kf_age.pop(p, None)
         self.keyframes.append(KeyframeInfo(frame.index, float(frame.timestamp), coarse, tracking, stats,
                                            float(dynamic.float().mean())))
 
