@@ -40,6 +40,8 @@ masks:  # motion masks (dgslam.masks), paper 3.2
   search_radius: 1  # pixels; D_j is read at every offset within this radius and the smallest |residual| is kept (0 = the warped pixel only)
   segment_fill: true  # grow the warp mask over depth-continuous segments it mostly covers (our addition, dgslam/masks/segments.py); false = the paper's mask
   segment_jump: 0.03  # dimensionless; neighbours whose depths differ by more than this fraction belong to different segments
+  segment_concave: 0.3  # in [0, 2]; > 0: segments are also cut where the surface folds towards the camera by more than this ((t_r - t_l) . v of unit tangents; a right-angle fold seen at 45 degrees gives ~1.4): a box or a foot on the floor becomes its own segment; 0 = depth jumps only
+  segment_baseline: 5  # pixels; tangent length of the fold test (segment_concave)
   segment_fraction: 0.3  # dimensionless in (0, 1]; a segment is filled when this fraction of its voted pixels is marked
   propagate: true  # carry the window keyframes' fresh detections onto surfaces of keyframe i still where they were (our addition, dgslam/masks/propagate.py); false = the paper's mask
   propagate_tolerance: 0.06  # dimensionless fraction of the warped depth; |D_j - z_ij| within it counts as the same surface

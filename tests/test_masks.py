@@ -399,3 +399,41 @@ def test_mask_ages_are_integers_without_a_window():
     sem[:4, :4] = True
     r = MotionMaskGenerator(MasksConfig(), INTR).keyframe_mask(render(pose(), [WALL]).float(), pose(), [], sem)
     assert r.age.dtype == torch.int64 and torch.equal(r.age == 0, sem) and (r.age[~sem] == -1).all()
+
+
+BIG = Intrinsics(fx=200.0, fy=200.0, cx=79.5, cy=59.5, width=160, height=120)
+
+
+def _floor_depth(v: np.ndarray) -> np.ndarray:
+    """Floor 0.5 m below the camera (camera y down), kept where consecutive rows differ by < 3 % (d < 2.9 m)."""
+    d = np.where(v - BIG.cy > 1e-6, 0.5 * BIG.fy / np.maximum(v - BIG.cy, 1e-6), np.inf)
+    return np.where(d < 2.9, d, 0.0)
+
+
+def _box_on_floor():
+    """Depth of the floor with a box face at z = 2 m (x in [-0.3, 0.3], y in [0.3, 0.5]) standing on it; (depth, box)."""
+    v, u = np.mgrid[0:BIG.height, 0:BIG.width].astype(np.float64)
+    floor = _floor_depth(v)
+    x2, y2 = 2.0 * (u - BIG.cx) / BIG.fx, 2.0 * (v - BIG.cy) / BIG.fy
+    box = (np.abs(x2) <= 0.3) & (y2 >= 0.3) & (y2 <= 0.5) & ((floor == 0) | (floor >= 2.0))
+    return np.where(box, 2.0, floor), box
+
+
+def test_concave_fold_separates_a_box_from_the_floor():
+    from dgslam.masks.segments import concave_links, depth_segments
+
+    D, box = _box_on_floor()
+    floor = (D > 0) & ~box
+    lab0, _ = depth_segments(D, 0.03)
+    assert len(np.unique(lab0[box])) == 1 and (lab0[floor] == lab0[box][0]).mean() > 0.9  # box and floor: one segment
+    lab, _ = depth_segments(D, 0.03, BIG, concave=0.3, baseline=3)
+    top = lab[box][0]
+    assert (lab[box] == top).mean() > 0.8  # the face stays whole but for the band within `baseline` rows of the fold
+    assert (lab[floor] == top).mean() < 0.02  # and the floor is another segment
+    # a plane has no fold: no link on the bare floor is cut
+    v, u = np.mgrid[0:BIG.height, 0:BIG.width].astype(np.float64)
+    Dp = _floor_depth(v)
+    P = np.stack([(u - BIG.cx) / BIG.fx * Dp, (v - BIG.cy) / BIG.fy * Dp, Dp], -1)
+    assert not concave_links(P, Dp > 0, 0, 3, 0.3).any() and not concave_links(P, Dp > 0, 1, 3, 0.3).any()
+    with pytest.raises(ValueError, match="intrinsics"):
+        depth_segments(D, 0.03, None, concave=0.3)

@@ -122,7 +122,8 @@ class MotionMaskGenerator:
         dyn = fresh | carried
         if self.cfg.segment_fill:
             voted = (res.votes > 0).cpu().numpy()
-            labels, n = depth_segments(d_i.cpu().numpy(), self.cfg.segment_jump)
+            labels, n = depth_segments(d_i.cpu().numpy(), self.cfg.segment_jump, self.intr,
+                                       self.cfg.segment_concave, self.cfg.segment_baseline)
 
             def fill(m: Tensor) -> Tensor:
                 out = fill_labelled(m.cpu().numpy(), voted, labels, n, self.cfg.segment_fraction)

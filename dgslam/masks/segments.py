@@ -14,12 +14,56 @@ from __future__ import annotations
 import numpy as np
 
 
-def depth_segments(depth: np.ndarray, rel_jump: float) -> tuple[np.ndarray, int]:
-    """Connected components of depth-continuous pixels.
+def concave_links(points: np.ndarray, valid: np.ndarray, axis: int, baseline: int, threshold: float) -> np.ndarray:
+    """Which 4-neighbour links along ``axis`` cross a concave fold of the surface.
+
+    For the link between pixels a and b = a + 1 (along ``axis``), the unit tangents
+    ``t_l = unit(P[a] - P[a - k])`` and ``t_r = unit(P[b + k] - P[b])`` (k = ``baseline``) are compared:
+    the surface folds towards the camera (concave, seen from the camera: a box standing on the floor,
+    a foot on the floor, the floor meeting a wall) when ``(t_r - t_l) . v > threshold``, with ``v`` the
+    unit vector from the link to the camera. A plane gives ``t_r = t_l`` (the points of a scanline on a
+    plane lie on one line), a convex edge (the top of a box) a negative value.
+
+    Args:
+        points: ``[H, W, 3]`` camera points.
+        valid: ``[H, W]`` bool.
+        axis: 1 = links (y, x)-(y, x+1); 0 = links (y, x)-(y+1, x).
+        baseline: pixels k.
+        threshold: in [0, 2].
+    Returns:
+        ``[H, W-1]`` (axis 1) or ``[H-1, W]`` (axis 0) bool; False where a tangent end is invalid.
+    """
+    P = points if axis == 1 else points.transpose(1, 0, 2)
+    V = valid if axis == 1 else valid.T
+    H, W = V.shape
+    k = int(baseline)
+    out = np.zeros((H, W - 1), bool)
+    if W < 2 * k + 2:
+        return out if axis == 1 else out.T
+    a = slice(k, W - 1 - k)  # a in [k, W-2-k], b = a + 1 <= W-1-k
+    Pa, Pb = P[:, k:W - 1 - k], P[:, k + 1:W - k]
+    Pl, Pr = P[:, 0:W - 1 - 2 * k], P[:, 2 * k + 1:W]
+    ok = V[:, k:W - 1 - k] & V[:, k + 1:W - k] & V[:, 0:W - 1 - 2 * k] & V[:, 2 * k + 1:W]
+
+    def unit(x):
+        return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-12)
+
+    tl, tr = unit(Pa - Pl), unit(Pr - Pb)
+    v = unit(-(Pa + Pb))
+    out[:, a] = ok & (((tr - tl) * v).sum(-1) > threshold)
+    return out if axis == 1 else out.T
+
+
+def depth_segments(depth: np.ndarray, rel_jump: float, intr=None, concave: float = 0.0,
+                   baseline: int = 3) -> tuple[np.ndarray, int]:
+    """Connected components of depth-continuous pixels, optionally cut at concave folds.
 
     Args:
         depth: ``[H, W]`` metres, 0 = invalid.
         rel_jump: neighbours whose depths differ by more than ``rel_jump * min(d_a, d_b)`` are not linked.
+        intr: :class:`dgslam.geometry.camera.Intrinsics` of ``depth``; needed when ``concave > 0``.
+        concave: > 0: links across a concave fold (:func:`concave_links` with this threshold) are cut too.
+        baseline: pixels; tangent length of the fold test.
     Returns:
         (labels ``[H, W]`` int, -1 for invalid pixels, else 0..n-1; n).
     """
@@ -30,13 +74,23 @@ def depth_segments(depth: np.ndarray, rel_jump: float) -> tuple[np.ndarray, int]
     d = depth.astype(np.float64)
     valid = d > 0
     idx = np.arange(H * W).reshape(H, W)
+    cut_h = cut_v = None
+    if concave > 0:
+        if intr is None:
+            raise ValueError("depth_segments: concave > 0 needs the intrinsics")
+        v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+        P = np.stack([(u - intr.cx) / intr.fx * d, (v - intr.cy) / intr.fy * d, d], -1)
+        cut_h = concave_links(P, valid, 1, baseline, concave)
+        cut_v = concave_links(P, valid, 0, baseline, concave)
 
-    def links(a, b, ia, ib):
+    def links(a, b, ia, ib, cut):
         ok = (a > 0) & (b > 0) & (np.abs(a - b) <= rel_jump * np.minimum(a, b))
+        if cut is not None:
+            ok &= ~cut
         return ia[ok], ib[ok]
 
-    r0, r1 = links(d[:, :-1], d[:, 1:], idx[:, :-1], idx[:, 1:])
-    c0, c1 = links(d[:-1, :], d[1:, :], idx[:-1, :], idx[1:, :])
+    r0, r1 = links(d[:, :-1], d[:, 1:], idx[:, :-1], idx[:, 1:], cut_h)
+    c0, c1 = links(d[:-1, :], d[1:, :], idx[:-1, :], idx[1:, :], cut_v)
     rows = np.concatenate([r0, c0])
     cols = np.concatenate([r1, c1])
     g = coo_matrix((np.ones(rows.size, np.int8), (rows, cols)), shape=(H * W, H * W))
