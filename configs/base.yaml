@@ -106,6 +106,7 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
   mask_min_static: 0.5  # a cell whose static fraction is below this gets weight 0 (else its fraction)
   mask_erode_cells: 0  # grow dynamic regions by this many cells before weighting
   mask_target_frame: true  # also weight by the target frame's mask where the cell lands (occlusion by movers)
+  refill: true  # SLAM loop: after the run, re-place every non-keyframe against its keyframe's final pose and mask (a second pass over the frames, like DROID-SLAM's trajectory filler); false = keep the online placement
   filler_rounds: 1  # update + pose-only BA rounds placing a non-keyframe against its keyframe
   filler_ba_iters: 3  # Gauss-Newton steps per filler round
   global_ba: false  # finalize() runs a BA over all keyframes before filling in the trajectory
@@ -128,6 +129,7 @@ tracking:  # fine Gaussian tracking (dgslam.tracking), paper 3.3
   max_jump_rotation: 0.05  # radians; refined rotation further than this from the coarse one -> failure, coarse pose kept
   keyframe_every: 5  # without the front end (frontend.enabled: false): every n-th frame is a keyframe (mapped); every frame is fine-tracked from a constant-velocity start
   outlier_depth_residual: 0.1  # metres; pixels whose rendered depth at the coarse pose differs from the sensor depth by more than this are left out of fine tracking (dynamic parts the motion mask missed, map holes); 0 = off
+  depth_bias_correction: true  # subtract the map's rendered-minus-sensor depth bias, measured at the last mapped keyframe (FineTracker.measure_depth_bias), from the rendered depth; false = the paper's raw depth term
   explode_factor: 4.0  # loss above this multiple of the starting loss (or non-finite) -> stop, failure logged
 mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   iters: 40  # optimisation iterations per keyframe (paper: 40)

@@ -7,6 +7,7 @@ import torch
 from dgslam.data.frame import Frame
 from dgslam.frontend.config import FrontendConfig
 from dgslam.frontend.frontend import Frontend
+from dgslam.frontend.trajectory_filler import resolve_pose
 from dgslam.frontend.update import FlowRevision
 from dgslam.geometry import se3
 from dgslam.geometry.camera import Intrinsics
@@ -176,3 +177,22 @@ def test_max_keyframe_gap_forces_keyframes():
     assert _max_err(est, poses) < 2e-3
     _, res_none, _ = _run(_cfg(filter_thresh=1e9, max_keyframe_gap=0), OracleUpdate(poses), frames)
     assert [r.frame_index for r in res_none if r.is_keyframe] == [0]
+
+
+def test_refill_re_places_non_keyframes():
+    """A spoiled online placement is repaired by the second pass against the final keyframe poses."""
+    poses = _trajectory(14)
+    frames = _frames(poses)
+    fe = Frontend(_cfg(), INTR, torch.device("cpu"), update_op=OracleUpdate(poses))
+    results = [fe.track(f) for f in frames]
+    non_kf = [r.frame_index for r in results if not r.is_keyframe and r.frame_index not in fe.kf_order]
+    assert non_kf
+    bad = non_kf[len(non_kf) // 2]
+    spoil = se3.se3_exp(torch.tensor([0.03, -0.02, 0.01, 0.0, 0.02, 0.0], dtype=torch.float64))
+    fe.anchors[bad].rel_cw = spoil @ fe.anchors[bad].rel_cw
+    fe.global_ba()
+    kposes = {k: v.pose_cw for k, v in fe.kf.items()}
+    assert _max_err(torch.stack([se3.inverse(resolve_pose(f, kposes, fe.anchors)) for f in fe.frames]), poses) > 0.02
+    n = fe.refill(frames)
+    assert n == len([f for f in fe.frames if f not in fe.kf_order])
+    assert _max_err(fe.finalize(), poses) < 2e-3

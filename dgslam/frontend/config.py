@@ -63,6 +63,7 @@ class FrontendConfig:
     mask_erode_cells: int = 0  # grow dynamic regions by this many cells before weighting
     mask_target_frame: bool = True  # also weight by the target frame's mask where the cell lands (occlusion by movers)
     # --- non-keyframes (trajectory filler) and the final global BA
+    refill: bool = True  # SLAM loop: after the run, re-place every non-keyframe against its keyframe's final pose and mask (a second pass over the frames, like DROID-SLAM's trajectory filler); false = keep the online placement
     filler_rounds: int = 1  # update + pose-only BA rounds placing a non-keyframe against its keyframe
     filler_ba_iters: int = 3  # Gauss-Newton steps per filler round
     global_ba: bool = False  # finalize() runs a BA over all keyframes before filling in the trajectory

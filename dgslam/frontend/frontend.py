@@ -23,7 +23,7 @@ import bisect
 import time
 from collections import defaultdict
 from dataclasses import dataclass
-from typing import Callable, Optional
+from typing import Callable, Iterable, Optional
 
 import numpy as np
 import torch
@@ -109,6 +109,7 @@ class Frontend:
         self.anchors: dict[int, Anchor] = {}
         self.frames: list[int] = []  # every tracked frame index, in order
         self.pose_now: dict[int, Tensor] = {}  # pose_cw of each frame when tracked
+        self._global_ba_done = False
         self._prev_cw: list[Tensor] = []  # the last two tracked poses (motion model)
         self.timings: dict[str, float] = defaultdict(float)  # seconds: flow, ba, other
 
@@ -200,11 +201,18 @@ class Frontend:
             return EdgeData(z, z, e, e, e)
         return self.graph.last
 
+    def global_ba(self) -> None:
+        """The final global BA over all keyframes (``frontend.global_ba``), once; :meth:`finalize` runs it if not yet."""
+        if self._global_ba_done:
+            return
+        self._global_ba_done = True
+        if self.cfg.global_ba and len(self.kf_order) > 2:
+            self._global_ba()
+
     def finalize(self) -> Tensor:
         """[num_frames, 4, 4] float64 camera-to-world poses of every tracked frame, in tracking order
         (optional global BA over all keyframes first, then the anchored frames follow their keyframes)."""
-        if self.cfg.global_ba and len(self.kf_order) > 2:
-            self._global_ba()
+        self.global_ba()
         kposes = {k: v.pose_cw for k, v in self.kf.items()}
         out = [se3.inverse(resolve_pose(f, kposes, self.anchors)) for f in self.frames]
         if not out:
@@ -262,6 +270,57 @@ class Frontend:
 
     def _track_non_keyframe(self, idx: int, last: int, init_cw: Tensor, mask: Tensor) -> TrackResult:
         """Pose-only BA of the frame against the last keyframe's cells, then anchor it there."""
+        pose = self._place(idx, last, init_cw, mask)
+        self.op.remove_frame(idx)
+        self.anchors[idx] = anchor_of(pose, self.kf[last].pose_cw, last)
+        return self._finish(idx, pose, False, last, self.filter.last_flow)
+
+    def refill(self, frames: Iterable[Frame], static_mask: Optional[Callable[[Frame], Optional[Tensor]]] = None) -> int:
+        """Second pass over the sequence (DROID-SLAM's trajectory filler): re-place every frame that is not a keyframe.
+
+        Online, a frame was placed against the keyframe before it with that keyframe's mask and pose of the moment;
+        the first keyframes in particular had no motion mask yet (nothing to warp against). Here each such frame is
+        placed again by the same pose-only BA against the surviving keyframe before it, now with that keyframe's final
+        pose, depths and (re-judged) mask, starting from its current pose, and re-anchored there. Order: the last
+        :meth:`track`, then :meth:`global_ba`, then this, then :meth:`finalize` (which does not repeat the global BA).
+        ``frames`` must hold the tracked frames in order (others are skipped); ``static_mask(frame)`` gives a frame's
+        own [H, W] static mask (None = all static). Returns the number of frames re-placed.
+        """
+        kf_set = set(self.kf_order)
+        tracked = set(self.frames)
+        added: list[int] = []  # keyframes this pass put back into the operator
+        anchor, n = None, 0
+        kposes = {k: v.pose_cw for k, v in self.kf.items()}
+        for frame in frames:
+            idx = int(frame.index)
+            if idx not in tracked:
+                continue
+            if idx in kf_set:
+                if idx not in self.kf_in_op:
+                    image, depth = self._prepare(frame)
+                    self.op.add_frame(idx, image, depth)
+                    added.append(idx)
+                for k in [a for a in added if a != idx]:  # only the current anchor is needed
+                    self.op.remove_frame(k)
+                    added.remove(k)
+                anchor = idx
+                continue
+            if anchor is None:
+                continue
+            init = resolve_pose(idx, kposes, self.anchors)
+            image, depth = self._prepare(frame)
+            self.op.add_frame(idx, image, depth)
+            mask = self._mask_cells(None if static_mask is None else static_mask(frame), idx)
+            pose = self._place(idx, anchor, init, mask)
+            self.op.remove_frame(idx)
+            self.anchors[idx] = anchor_of(pose, self.kf[anchor].pose_cw, anchor)
+            n += 1
+        for k in added:
+            self.op.remove_frame(k)
+        return n
+
+    def _place(self, idx: int, last: int, init_cw: Tensor, mask: Tensor) -> Tensor:
+        """Pose-only BA (``filler_rounds`` update rounds) of frame ``idx`` (in the operator) against keyframe ``last``."""
         kf = self.kf[last]
         poses = torch.stack([kf.pose_cw, init_cw])
         disps = torch.stack([kf.disp, kf.disp])  # the frame's disp is unused (it is no source)
@@ -278,9 +337,7 @@ class Frontend:
                                 iters=self.cfg.filler_ba_iters, motion_only=True)
             self.timings["ba"] += time.perf_counter() - tb
         self.op.drop_edges(fi, fj)
-        self.op.remove_frame(idx)
-        self.anchors[idx] = anchor_of(poses[1], kf.pose_cw, last)
-        return self._finish(idx, poses[1], False, last, self.filter.last_flow)
+        return poses[1]
 
     def _track_keyframe(self, idx, init_cw, disp_sens, disp_init, mask, mask_callback) -> TrackResult:
         prev = self.kf[self.kf_order[-1]]

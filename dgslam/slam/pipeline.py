@@ -198,7 +198,12 @@ class DGSLAM:
             # the frame's own motion mask from its predicted pose: the front end's pose-only BA of a non-keyframe
             # (and a new keyframe's first BA round) then ignores objects that moved into parts of the image the
             # keyframe's mask called static
-            static0 = ~self._motion_mask(depth, self._predict_pose(), sem).fused
+            pred = self._predict_pose()
+            res0 = self._motion_mask(depth, pred, sem)
+            static0 = ~res0.fused
+            # the keyframe this frame will be placed against, re-judged with the frame as a later view: what has moved
+            # away since the keyframe was made leaves its cells (the first keyframe has no other way to get a mask)
+            self._refresh_masks(depth, pred, res0, keyframes=self.kf_order[-1:])
         tr = self.frontend.track(frame, static_mask=static0, mask_callback=mask_callback)
         self.timing["frontend"] += time.perf_counter() - t0 - (self.timing["masks"] - m0)
         pose = torch.as_tensor(tr.pose_c2w).to(torch.float64).cpu()
@@ -252,7 +257,7 @@ class DGSLAM:
         self.timing["tracking"] += time.perf_counter() - t0
         return out
 
-    def _refresh_masks(self, depth: Tensor, pose: Tensor, masks) -> None:
+    def _refresh_masks(self, depth: Tensor, pose: Tensor, masks, keyframes: Optional[list[int]] = None) -> None:
         """``masks.refresh_previous``: re-judge the last ``masks.window`` keyframes with the new keyframe as a later
         associated keyframe (the depth warp is symmetric in time: a point of keyframe p in front of what the new
         keyframe sees moved too). The first keyframe, which had no window, gets its depth-warp mask this way. Masks only
@@ -263,7 +268,7 @@ class DGSLAM:
         recent = self.kf_order[-self.cfg.masks.window:]
         live = self._frontend_keyframes() if self.frontend is not None else set()
         new_entry = (depth, pose, masks.age)
-        for p in recent:
+        for p in (recent if keyframes is None else keyframes):
             others = [(self.kf_depth[q], self._pose_of_kf(q), self.kf_age[q]) for q in recent if q != p]
             res = self.mask_gen.keyframe_mask(self.kf_depth[p], self._pose_of_kf(p), others + [new_entry])
             grown = res.fused | self.dynamic_masks[p]
@@ -286,6 +291,11 @@ class DGSLAM:
         r, d, s = downscale_images(rgb, depth, ~dynamic, self.cfg.mapping.downscale)
         stats = self.mapper.map_keyframe(MapKeyframe(frame.index, r, d, s, pose))
         self.timing["mapping"] += time.perf_counter() - t0
+        if self.cfg.tracking.enabled and self.cfg.tracking.depth_bias_correction:
+            t1 = time.perf_counter()
+            _, dt_, st_ = downscale_images(rgb, depth, ~dynamic, self.cfg.tracking.downscale)
+            self.tracker.depth_bias = self.tracker.measure_depth_bias(self.mapper.gmap, dt_, st_, pose)
+            self.timing["tracking"] += time.perf_counter() - t1
         k = frame.index
         self.kf_order.append(k)
         self.kf_depth[k] = depth
@@ -306,11 +316,24 @@ class DGSLAM:
             return np.zeros(0), np.zeros((0, 4, 4))
         return np.asarray(self.timestamps), torch.stack(self.online_poses).numpy()
 
-    def finish(self) -> SLAMResult:
-        """Final global BA and trajectory filler (front end), then the result."""
+    def finish(self, frames: Optional[Iterable[Frame]] = None) -> SLAMResult:
+        """Final global BA and trajectory filler (front end), then the result.
+
+        ``frames``: the sequence's frames again (in order); with ``frontend.refill`` every non-keyframe is then re-placed
+        against its keyframe's final pose and mask (:meth:`dgslam.frontend.frontend.Frontend.refill`).
+        """
         if self.num_frames == 0:
             raise ValueError("DGSLAM.finish: no frames were tracked")
         t0 = time.perf_counter()
+        if self.frontend is not None and frames is not None and self.cfg.frontend.refill:
+            self.frontend.global_ba()
+
+            def own_static(frame: Frame):
+                sem = self._semantic(frame)
+                return None if sem is None else ~sem
+
+            n = self.frontend.refill((crop_to_multiple(f, 8) for f in frames), own_static)
+            log.info("trajectory filler: %d frames re-placed against their keyframes' final poses and masks", n)
         if self.frontend is not None:
             poses = torch.as_tensor(self.frontend.finalize()).to(torch.float64).cpu().numpy()
             if poses.shape != (self.num_frames, 4, 4):

@@ -97,7 +97,7 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
                 bar.set_postfix(fps=f"{slam.num_frames / max(el, 1e-9):.2f}", kf=len(slam.kf_order),
                                 gaussians=len(slam.mapper), refresh=False)
                 bar.update(1)
-        result = slam.finish()
+        result = slam.finish(frames_only(seq))
         loop_s = time.perf_counter() - t0
         if bar is not None:
             bar.close()

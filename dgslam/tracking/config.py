@@ -19,4 +19,5 @@ class TrackingConfig:
     max_jump_rotation: float = 0.05  # radians; refined rotation further than this from the coarse one -> failure, coarse pose kept
     keyframe_every: int = 5  # without the front end (frontend.enabled: false): every n-th frame is a keyframe (mapped); every frame is fine-tracked from a constant-velocity start
     outlier_depth_residual: float = 0.1  # metres; pixels whose rendered depth at the coarse pose differs from the sensor depth by more than this are left out of fine tracking (dynamic parts the motion mask missed, map holes); 0 = off
+    depth_bias_correction: bool = True  # subtract the map's rendered-minus-sensor depth bias, measured at the last mapped keyframe (FineTracker.measure_depth_bias), from the rendered depth; false = the paper's raw depth term
     explode_factor: float = 4.0  # loss above this multiple of the starting loss (or non-finite) -> stop, failure logged

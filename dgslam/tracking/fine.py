@@ -76,6 +76,31 @@ class FineTracker:
         self.render_cfg = render_cfg
         self.intr = intr
         self.device = device
+        self.depth_bias = 0.0  # metres; the map's rendered-minus-sensor depth at its last keyframe (measure_depth_bias)
+
+    @torch.no_grad()
+    def measure_depth_bias(self, gmap: GaussianMap, depth: Tensor, static: Tensor, pose_c2w: Tensor) -> float:
+        """Median rendered-minus-sensor depth (metres) of the map at a keyframe it was just optimised on.
+
+        ``depth [h, w]`` (metres, 0 invalid) and ``static [h, w]`` bool at this tracker's resolution; ``pose_c2w`` the
+        keyframe's pose. Alpha compositing through a surface of overlapping Gaussians weights the front ones more, so
+        the expected depth lies a fraction of a Gaussian's extent in front of the surface (about 1 cm at the default
+        map resolution); measured where the pose is the one the map was fitted to, it is the map's bias and not a
+        pose error, and fine tracking subtracts it (``tracking.depth_bias_correction``). Returns 0.0 when fewer than
+        ``tracking.min_reliable_fraction`` of the pixels qualify.
+        """
+        if len(gmap) == 0:
+            return 0.0
+        dt, dev = gmap.dtype, gmap.device
+        out = render_from_config(gmap, self.intr, inverse(pose_c2w.to(torch.float64).cpu()).to(dev, dt), self.render_cfg,
+                                 detach_gaussians=True)
+        depth, static = depth.to(dev, dt), static.to(dev)
+        ok = static & (depth > 0) & (out.alpha > self.cfg.opacity_threshold)
+        if self.cfg.outlier_depth_residual > 0:
+            ok &= (out.depth - depth).abs() <= self.cfg.outlier_depth_residual
+        if float(ok.float().mean()) < self.cfg.min_reliable_fraction:
+            return 0.0
+        return float((out.depth - depth)[ok].median())
 
     def track(self, gmap: GaussianMap, rgb: Tensor, depth: Tensor, static: Tensor, pose_c2w: Tensor,
               frame_index: int = -1) -> TrackingResult:
@@ -91,6 +116,7 @@ class FineTracker:
         w = torch.zeros(3, dtype=dt, device=dev, requires_grad=True)
         opt = torch.optim.Adam([{"params": [v], "lr": cfg.lr_translation}, {"params": [w], "lr": cfg.lr_rotation}])
         mask = depth_mask = None
+        bias = self.depth_bias if cfg.depth_bias_correction else 0.0
         best_loss, best_T = math.inf, T0
         loss_start = math.nan
         frac = 0.0
@@ -99,10 +125,11 @@ class FineTracker:
         for it in range(cfg.iters):
             T = se3_exp(torch.cat([v, w])) @ T0
             out = render_from_config(gmap, self.intr, T, self.render_cfg, detach_gaussians=True)
+            rdepth = out.depth - bias
             if mask is None:
                 mask = static & (out.alpha.detach() > cfg.opacity_threshold)
                 if cfg.outlier_depth_residual > 0:  # dynamic parts the mask missed, map holes: not the static map
-                    mask &= (depth <= 0) | ((out.depth.detach() - depth).abs() <= cfg.outlier_depth_residual)
+                    mask &= (depth <= 0) | ((rdepth.detach() - depth).abs() <= cfg.outlier_depth_residual)
                 frac = float(mask.float().mean())
                 if frac < cfg.min_reliable_fraction:
                     return self._fallback(
@@ -111,7 +138,7 @@ class FineTracker:
                         f"{cfg.min_reliable_fraction})", frame_index, reliable_fraction=frac,
                     )
                 depth_mask = mask & (depth > 0)
-            loss = tracking_loss(out.color, out.depth, rgb, depth, mask, depth_mask, cfg.w_color, cfg.w_depth)
+            loss = tracking_loss(out.color, rdepth, rgb, depth, mask, depth_mask, cfg.w_color, cfg.w_depth)
             lf = float(loss.detach())
             if it == 0:
                 loss_start = lf
