@@ -5,9 +5,12 @@ window keyframe: there D_j still shows the object and the residual is ~0. The pa
 are reliable seeds. We cut keyframe i's depth map into depth-continuous segments (4-neighbours are
 linked when both depths are valid and differ by less than ``rel_jump`` times the smaller one) and
 mark a whole segment dynamic when at least ``min_fraction`` of its voted pixels are marked by the
-warp. A free-floating object (balloon, person away from the wall) is one segment and gets filled;
-an object touching a static surface with continuous depth (feet on the floor, a box on the floor)
-merges with that large static segment, whose marked fraction is small, so nothing leaks.
+warp. A free-floating object (balloon, person away from the wall) is one segment and gets filled.
+An object touching a static surface with continuous depth (feet on the floor, a box on the floor)
+would merge with that large static segment, whose marked fraction is small (so nothing leaks, but
+nothing is filled either); with ``concave > 0`` (``masks.segment_concave``) links across a fold of
+the surface towards the camera are cut as well (:func:`concave_links`), which separates such an
+object from the floor or wall it stands on.
 """
 from __future__ import annotations
 
