@@ -49,10 +49,18 @@ def downscale_images(rgb: Tensor, depth: Tensor, static: Tensor, factor: int) ->
     h, w = H // factor, W // factor
     rgb = rgb[:, : h * factor, : w * factor]
     depth = depth[: h * factor, : w * factor]
-    static = static[: h * factor, : w * factor]
     rgb_s = F.avg_pool2d(rgb[None], factor)[0]
     blocks = depth.reshape(h, factor, w, factor).permute(0, 2, 1, 3).reshape(h, w, factor * factor)
     blocks = torch.where(blocks > 0, blocks, torch.full_like(blocks, float("nan")))
     depth_s = torch.nan_to_num(torch.nanmedian(blocks, dim=-1).values, nan=0.0)
-    static_s = (-F.max_pool2d(-(static.float())[None, None], factor))[0, 0] > 0.5
-    return rgb_s, depth_s, static_s
+    return rgb_s, depth_s, downscale_static(static, factor)
+
+
+def downscale_static(static: Tensor, factor: int) -> Tensor:
+    """Shrink a static mask ``[H, W]`` bool by an integer ``factor``: True only where the whole block is static (cropped
+    to a multiple of ``factor`` first, as :func:`downscale_images`)."""
+    if factor == 1:
+        return static
+    h, w = static.shape[0] // factor, static.shape[1] // factor
+    static = static[: h * factor, : w * factor]
+    return (-F.max_pool2d(-(static.float())[None, None], factor))[0, 0] > 0.5

@@ -32,7 +32,7 @@ import torch
 from dgslam.data.frame import Frame
 from dgslam.geometry import se3
 from dgslam.geometry.camera import Intrinsics
-from dgslam.mapping.keyframe import MapKeyframe, downscale_images, downscale_intrinsics
+from dgslam.mapping.keyframe import MapKeyframe, downscale_images, downscale_intrinsics, downscale_static
 from dgslam.mapping.mapper import Mapper, MappingStats
 from dgslam.masks import MotionMaskGenerator
 from dgslam.slam.coarse import ConstantVelocity
@@ -121,7 +121,7 @@ class DGSLAM:
         self.kf_depth: dict[int, Tensor] = {}  # Frame.index -> full-resolution depth (mask windows)
         self.kf_pose: dict[int, Tensor] = {}  # Frame.index -> latest known camera-to-world pose
         self.dynamic_masks: dict[int, Tensor] = {}  # Frame.index -> [H, W] bool fused motion mask (True = dynamic)
-        self.kf_age: dict[int, Tensor] = {}  # Frame.index -> [H, W] bool label ages (MaskResult.age), for propagation
+        self.kf_age: dict[int, Tensor] = {}  # Frame.index -> [H, W] int64 label ages (MaskResult.age), for propagation
         self.keyframes: list[KeyframeInfo] = []
         self.timing = {"frontend": 0.0, "masks": 0.0, "tracking": 0.0, "mapping": 0.0, "finish": 0.0}
 
@@ -279,9 +279,7 @@ class DGSLAM:
             self.kf_age[p] = torch.where((old >= 0) & ((res.age < 0) | (old < res.age)), old, res.age)
             if p in live:
                 self.frontend.set_static_mask(p, ~grown)
-            factor = self.cfg.mapping.downscale
-            _, _, s = downscale_images(torch.zeros(3, *depth.shape, device=depth.device), depth, ~grown, factor)
-            self.mapper.update_static(p, s)
+            self.mapper.update_static(p, downscale_static(~grown, self.cfg.mapping.downscale))
         self.timing["masks"] += time.perf_counter() - t0
 
     def _map(self, frame, rgb, depth, masks, pose, coarse, tracking) -> None:
@@ -302,7 +300,7 @@ class DGSLAM:
         self.kf_pose[k] = pose
         self.dynamic_masks[k] = dynamic
         self.kf_age[k] = masks.age
-        # only the last masks.window keyframes' depths and fresh labels are needed for later masks
+        # only the last masks.window keyframes' depths and label ages are needed for later masks
         for p in self.kf_order[: -self.cfg.masks.window]:
             self.kf_depth.pop(p, None)
             self.kf_age.pop(p, None)
