@@ -43,7 +43,7 @@ masks:  # motion masks (dgslam.masks), paper 3.2
   segment_concave: 0.3  # in [0, 2]; > 0: segments are also cut where the surface folds towards the camera by more than this ((t_r - t_l) . v of unit tangents; a right-angle fold seen at 45 degrees gives ~1.4): a box or a foot on the floor becomes its own segment; 0 = depth jumps only
   segment_baseline: 5  # pixels; tangent length of the fold test (segment_concave)
   segment_fraction: 0.3  # dimensionless in (0, 1]; a segment is filled when this fraction of its voted pixels is marked
-  propagate: true  # carry the window keyframes' fresh detections onto surfaces of keyframe i still where they were (our addition, dgslam/masks/propagate.py); false = the paper's mask
+  propagate: true  # carry the window keyframes' dynamic labels (with their ages, see propagate_max_age) onto surfaces of keyframe i still where they were (our addition, dgslam/masks/propagate.py); false = the paper's mask
   propagate_tolerance: 0.06  # dimensionless fraction of the warped depth; |D_j - z_ij| within it counts as the same surface
   propagate_max_age: 8  # keyframes; a carried label lives at most this many keyframes past its last direct evidence
   every_frame: false  # SLAM loop: give every frame (not only keyframes) its motion mask, warped from its constant-velocity predicted pose, for the online pose-only BA, and re-judge its anchor keyframe against it; false = the semantic prior only (with frontend.refill the final poses barely differ: balloon 0.69 vs 0.68 cm, crowd 1.63 vs 1.51, at about 0.2 s a frame)

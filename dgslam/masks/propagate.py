@@ -13,9 +13,10 @@ was, which happens only along contact lines (feet on the floor). Such a pixel is
 
 Revealed background is not labelled: where the object has left, i sees the surface behind it,
 which lies behind the object's surface in j (residual ``D_j(q) - z_ij`` negative, beyond the
-tolerance). A false alarm must not sustain itself: only each window keyframe's *fresh* labels
-(its own depth-warp detections and semantic prior, never labels it inherited) are carried, so a
-label lives at most ``masks.window`` keyframes past its last direct evidence.
+tolerance). A false alarm must not sustain itself: every label has an age, 0 where the keyframe
+has direct evidence (its own depth-warp detection or semantic prior), else one more than the
+youngest label it inherited; labels older than ``masks.propagate_max_age`` keyframes are dropped,
+so a label lives at most that many keyframes past its last direct evidence.
 
 Rounding: the warped pixel is rounded half up (``floor(u + 0.5)``) and read there only, like the
 ``nearest`` residual without a search radius.

@@ -78,6 +78,15 @@ class FineTracker:
         self.device = device
         self.depth_bias = 0.0  # metres; the map's rendered-minus-sensor depth at its last keyframe (measure_depth_bias)
 
+    def _reliable(self, alpha: Tensor, rendered_depth: Tensor, depth: Tensor, static: Tensor) -> Tensor:
+        """``[h, w]`` bool: static, opaque enough (``tracking.opacity_threshold``, paper eq. 8) and, with
+        ``tracking.outlier_depth_residual`` > 0, without sensor depth or with the rendered depth within that bound of it
+        (dynamic parts the mask missed, map holes: not the static map)."""
+        ok = static & (alpha > self.cfg.opacity_threshold)
+        if self.cfg.outlier_depth_residual > 0:
+            ok &= (depth <= 0) | ((rendered_depth - depth).abs() <= self.cfg.outlier_depth_residual)
+        return ok
+
     @torch.no_grad()
     def measure_depth_bias(self, gmap: GaussianMap, depth: Tensor, static: Tensor, pose_c2w: Tensor) -> float:
         """Median rendered-minus-sensor depth (metres) of the map at a keyframe it was just optimised on.
@@ -95,9 +104,7 @@ class FineTracker:
         out = render_from_config(gmap, self.intr, inverse(pose_c2w.to(torch.float64).cpu()).to(dev, dt), self.render_cfg,
                                  detach_gaussians=True)
         depth, static = depth.to(dev, dt), static.to(dev)
-        ok = static & (depth > 0) & (out.alpha > self.cfg.opacity_threshold)
-        if self.cfg.outlier_depth_residual > 0:
-            ok &= (out.depth - depth).abs() <= self.cfg.outlier_depth_residual
+        ok = self._reliable(out.alpha, out.depth, depth, static) & (depth > 0)
         if float(ok.float().mean()) < self.cfg.min_reliable_fraction:
             return 0.0
         return float((out.depth - depth)[ok].median())
@@ -127,9 +134,7 @@ class FineTracker:
             out = render_from_config(gmap, self.intr, T, self.render_cfg, detach_gaussians=True)
             rdepth = out.depth - bias
             if mask is None:
-                mask = static & (out.alpha.detach() > cfg.opacity_threshold)
-                if cfg.outlier_depth_residual > 0:  # dynamic parts the mask missed, map holes: not the static map
-                    mask &= (depth <= 0) | ((rdepth.detach() - depth).abs() <= cfg.outlier_depth_residual)
+                mask = self._reliable(out.alpha.detach(), rdepth.detach(), depth, static)
                 frac = float(mask.float().mean())
                 if frac < cfg.min_reliable_fraction:
                     return self._fallback(
