@@ -20,7 +20,6 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
 import dgslam  # noqa: E402,F401  (first: it sets OMP_WAIT_POLICY before torch's OpenMP loads)
 import torch  # noqa: E402
 from tqdm import tqdm  # noqa: E402
@@ -28,7 +27,7 @@ from tqdm import tqdm  # noqa: E402
 from dgslam.config import from_dict  # noqa: E402
 from dgslam.data.tum import TUMSequence  # noqa: E402
 from dgslam.frontend.config import FrontendConfig  # noqa: E402
-from dgslam.frontend.flow_eval import evaluate_pairs  # noqa: E402
+from dgslam.frontend.flow_eval import evaluate_pairs, spread_pairs  # noqa: E402
 from dgslam.frontend.update import make_update_operator  # noqa: E402
 from dgslam.utils.cli import resolve_device  # noqa: E402
 from dgslam.utils.io import write_json_atomic  # noqa: E402
@@ -77,11 +76,7 @@ def main() -> int:
     valid = seq.ground_truth_valid()
     frames = {}
     gaps = [int(g) for g in args.gaps.split(",") if g]
-    pairs = []
-    n = len(seq)
-    for g in gaps:
-        starts = np.linspace(0, n - 1 - g, args.pairs).round().astype(int)
-        pairs += [(int(i), int(i + g)) for i in starts if valid[i] and valid[i + g]]
+    pairs = spread_pairs(len(seq), gaps, args.pairs, valid)
     for k in tqdm(sorted({k for p in pairs for k in p}), desc="reading frames"):
         frames[k] = seq[k]
     intr = seq.intrinsics

@@ -316,3 +316,13 @@ def test_bad_start_falls_back_to_zero_motion():
     assert cover(rescued) > 0.6 and cover(rescued) > 2 * cover(stuck)
     good = rescued.weight[0].min(-1).values > 0.5
     assert (rescued.target[0] - truth).norm(dim=-1)[good].median() < 0.03
+
+
+def test_spread_pairs_spreads_starts_and_drops_pairs_without_ground_truth():
+    from dgslam.frontend.flow_eval import spread_pairs
+
+    valid = np.ones(20, bool)
+    assert spread_pairs(20, [1, 3], 4, valid) == [(0, 1), (6, 7), (12, 13), (18, 19), (0, 3), (5, 8), (11, 14), (16, 19)]
+    valid[7] = False
+    assert spread_pairs(20, [1], 4, valid) == [(0, 1), (12, 13), (18, 19)]
+    assert spread_pairs(3, [3], 4, valid) == []  # a gap as long as the sequence: no pairs

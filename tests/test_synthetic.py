@@ -28,7 +28,9 @@ from dgslam.data.synthetic.texture import SolidTexture
 
 ROOT = Path(__file__).resolve().parents[1]
 PRESETS = sorted(p.stem for p in PRESET_DIR.glob("*.yaml") if not p.stem.startswith("_"))
-SMALL = ["sensor.width=160", "sensor.height=120", "static_points_spacing=0.03"]
+# the geometry and noise-model tests below check the ideal sensor (exact instants, generator 1.2's noise);
+# the realistic sensor has its own tests (tests/test_synthetic_sensor.py)
+SMALL = ["sensor.profile=ideal", "sensor.width=160", "sensor.height=120", "static_points_spacing=0.03"]
 CROWD_OV = SMALL + ["num_frames=12"]
 
 
@@ -316,7 +318,7 @@ def test_edge_dropouts_hit_depth_edges(crowd_world):
     assert np.mean(d[~band & inside] == 0) < 3 * sc.random_dropout_prob + 0.002
 
 
-@pytest.mark.parametrize("preset", ["walking_static", "walking_xyz", "walking_rpy"])
+@pytest.mark.parametrize("preset", ["walking_static", "walking_xyz", "walking_rpy", "rpy_fast", "walking_rpy_fast"])
 def test_camera_speed_matches_preset(preset):
     from dgslam.data.synthetic.trajectory import camera_trajectory
 
@@ -340,15 +342,17 @@ def test_every_preset_looks_into_the_room():
 
 
 # ----------------------------------------------------------------------------- determinism and cache
-def test_same_seed_identical_bytes_different_seed_differs(tmp_path):
-    ov = ["sensor.width=96", "sensor.height=72", "num_frames=4", "static_points_spacing=0.05"]
+@pytest.mark.parametrize("profile", ["ideal", "realistic"])
+def test_same_seed_identical_bytes_different_seed_differs(tmp_path, profile):
+    ov = [f"sensor.profile={profile}", "sensor.width=96", "sensor.height=72", "num_frames=4", "static_points_spacing=0.05"]
     a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
     generate_sequence(load_preset("crowd", ov), a, progress=False)
     generate_sequence(load_preset("crowd", ov), b, progress=False)
     generate_sequence(load_preset("crowd", ov + ["seed=7"]), c, progress=False)
     ha, hb, hc = tree_hash(a), tree_hash(b), tree_hash(c)
     assert ha == hb
-    assert set(ha) - {"rgb.txt"} <= set(hc) | {"rgb.txt"}
+    own_times = profile == "realistic"  # depth frames are named by their own (seed-dependent, jittered) timestamps
+    assert {k for k in ha if not (own_times and k.startswith("depth/"))} <= set(hc)
     diff = [k for k in ha if k.startswith(("rgb/", "depth/")) and ha[k] != hc.get(k)]
     assert len(diff) == 8  # every colour and depth image differs
     assert ha["groundtruth.txt"] != hc["groundtruth.txt"]

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Literal
+from typing import Callable, Literal, Optional, Sequence
 
 import numpy as np
 import torch
@@ -20,6 +20,21 @@ import torch
 from dgslam.geometry.camera import Intrinsics
 
 Tensor = torch.Tensor
+
+
+def spread_pairs(n: int, gaps: Sequence[int], per_gap: int, valid: np.ndarray) -> list[tuple[int, int]]:
+    """Frame pairs (i, i + gap) for each gap, ``per_gap`` starts spread evenly over ``n`` frames.
+
+    Starts are ``linspace(0, n - 1 - gap, per_gap)`` rounded (so they may repeat when ``n`` is small);
+    a pair is kept when both frames have ground truth (``valid [n]`` bool). A gap of ``n`` or more gives no pairs.
+    """
+    pairs: list[tuple[int, int]] = []
+    for g in gaps:
+        if n - 1 - g < 0:
+            continue
+        starts = np.linspace(0, n - 1 - g, per_gap).round().astype(int)
+        pairs += [(int(i), int(i + g)) for i in starts if valid[i] and valid[i + g]]
+    return pairs
 
 
 def cell_ground_truth(
@@ -93,15 +108,24 @@ class FlowAccuracy:
     seconds_per_pair: float  # wall time per pair (both directions), excluding add_frame
 
 
-def evaluate_pairs(op, frames: list, poses_c2w: np.ndarray, intr: Intrinsics, pairs: list[tuple[int, int]], init: Literal["zero", "gt"]) -> FlowAccuracy:
+def evaluate_pairs(
+    op,
+    frames: list,
+    poses_c2w: np.ndarray,
+    intr: Intrinsics,
+    pairs: list[tuple[int, int]],
+    init: Literal["zero", "gt"],
+    on_pair: Optional[Callable[[int, int], None]] = None,
+) -> FlowAccuracy:
     """Run ``op`` (an UpdateOperator) on ``pairs`` of ``frames`` (dgslam Frame records) and score it.
 
     poses_c2w [N, 4, 4] ground truth of the frames (evaluation only); intr their intrinsics.
     Each pair is asked as the two edges (i->j, j->i) of one update call on a fresh cache.
+    ``on_pair(done, total)``, if given, is called after each pair (for a progress bar).
     """
     errs, wts, trusted, init_errs, ph_flow, ph_gt = [], [], [], [], [], []
     seconds = 0.0
-    for i, j in pairs:
+    for done, (i, j) in enumerate(pairs, 1):
         for k in (i, j):
             fr = frames[k]
             op.add_frame(k, torch.from_numpy(fr.rgb).permute(2, 0, 1).float(), torch.from_numpy(fr.depth).float())
@@ -136,6 +160,8 @@ def evaluate_pairs(op, frames: list, poses_c2w: np.ndarray, intr: Intrinsics, pa
             init_errs.append(8.0 * (coords[e] - gts[e]).norm(dim=-1)[ok])
         for k in (i, j):
             op.remove_frame(k)
+        if on_pair is not None:
+            on_pair(done, len(pairs))
     err = torch.cat(errs)
     wgt = torch.cat(wts)
     tr = torch.cat(trusted)

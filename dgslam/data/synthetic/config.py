@@ -6,13 +6,15 @@ Every field's trailing comment is its documentation (meaning and unit).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 
 @dataclass
 class SensorConfig:
+    profile: Literal["realistic", "ideal"] = "realistic"  # realistic = the hand-held Kinect v1 model (every key below marked [realistic]); ideal = generator 1.2's sensor (synchronised global-shutter snapshots, constant colour noise; the [realistic] keys are not used)
     width: int = 640  # image width, pixels; fr3 intrinsics are scaled from 640 x 480 (pixel-centre convention)
     height: int = 480  # image height, pixels
-    fps: float = 30.0  # frame rate, Hz (colour, depth and ground truth share timestamps)
+    fps: float = 30.0  # frame rate, Hz (colour timestamps and ground truth; depth frames have their own times under realistic)
     t0: float = 1000.0  # timestamp of the first frame, seconds
     depth_min: float = 0.4  # metres; nearer surfaces read 0 (invalid)
     depth_max: float = 6.0  # metres; farther surfaces read 0 (invalid)
@@ -24,7 +26,39 @@ class SensorConfig:
     edge_dropout_width: int = 2  # pixels; band around depth edges where readings may drop out
     edge_dropout_prob: float = 0.5  # probability that a reading inside the edge band drops out (reads 0)
     random_dropout_prob: float = 0.002  # probability that any other reading drops out
-    color_noise: float = 2.0  # std of additive colour noise, 8-bit units
+    color_noise: float = 2.0  # ideal only: std of additive colour noise, 8-bit units (realistic: shot_noise / read_noise)
+    # --- [realistic] colour timing: a colour timestamp (and its ground-truth pose) is the mid-exposure instant of the middle row
+    exposure_ms: float = 20.0  # [realistic] exposure time of every row, ms (motion blur: sub-frame renders averaged in linear light); 0 = no blur
+    readout_ms: float = 25.0  # [realistic] rolling shutter: time from the first row's exposure to the last row's, ms; 0 = global shutter
+    blur_step_px: float = 2.0  # [realistic] most image motion (pixels) between consecutive sub-frames or between the rows of one object time band; sets the sub-frame and band counts per frame (steps under about twice optics_blur_px do not show)
+    max_subframes: int = 16  # [realistic] cap on the sub-frames averaged per colour frame
+    # --- [realistic] depth stream: Kinect v1 depth is modelled as a global-shutter snapshot at its own timestamp (no readout skew, no blur)
+    depth_offset_ms: float = 8.0  # [realistic] depth frame time minus colour frame time, ms (the Kinect's unsynchronised streams)
+    depth_jitter_ms: float = 2.5  # [realistic] std of the per-frame jitter of that offset, ms (clipped at 3 std)
+    # --- [realistic] exposure and colour pipeline: linear light -> gain -> vignetting -> optics blur -> noise -> Bayer mosaic/demosaic -> response curve -> 8 bit
+    ae_target: float = 0.45  # [realistic] auto-exposure target: mean output brightness in [0, 1]
+    ae_rate: float = 0.2  # [realistic] fraction of the log-brightness error the auto-exposure corrects per frame (reaction to the scene)
+    ae_drift: float = 0.02  # [realistic] std of a per-frame random walk of the log gain (auto-exposure hunting)
+    ae_gain_range: list[float] = field(default_factory=lambda: [0.25, 4.0])  # [realistic] limits of the auto-exposure gain
+    vignetting: float = 0.3  # [realistic] relative light loss at the image corners (falloff 1 - v * (r / r_corner)^2)
+    gamma: float = 2.2  # [realistic] camera response: output = linear^(1 / gamma); the renderer's colours are taken as output at gain 1
+    shot_noise: float = 4.0  # [realistic] photon noise std at full scale, 8-bit linear units (std grows with sqrt(signal))
+    read_noise: float = 1.0  # [realistic] signal-independent noise std, 8-bit linear units
+    optics_blur_px: float = 0.6  # [realistic] std of the Gaussian lens blur, pixels; 0 = none
+    bayer: bool = True  # [realistic] sample through an RGGB Bayer mosaic and demosaic it (OpenCV bilinear), as the Kinect's colour camera does
+    # --- [realistic] depth: Kinect v1 disparity sensor
+    disparity_focal_px: float = 580.0  # [realistic] IR camera focal length, pixels (disparity = focal * baseline / z)
+    disparity_baseline: float = 0.075  # [realistic] projector-camera baseline, metres
+    disparity_subpixel: int = 8  # [realistic] disparity steps per pixel (Kinect v1: 1/8 px), so the depth step is z^2 / (focal * baseline * subpixel)
+    projector_shadow: bool = True  # [realistic] no reading where the IR projector (disparity_baseline to the camera's left) is hidden: a band right of every near object, fx * baseline * (1/z_near - 1/z_far) pixels wide
+    depth_border: list[int] = field(default_factory=lambda: [15, 40, 48, 3])  # [realistic] pixels without depth at the left, top, right, bottom (Kinect v1 depth registered to colour; TUM fr1 measured), at 640 x 480 (scaled with the size)
+    flying_pixel_prob: float = 0.3  # [realistic] probability that a reading next to a depth edge mixes the near and far depths
+    grazing_angle: list[float] = field(default_factory=lambda: [70.0, 85.0])  # [realistic] degrees between ray and surface normal: holes start at the first, every reading is lost at the second
+    dark_return: float = 0.03  # [realistic] IR return (reflectance x cos(incidence) / z^2, z in metres) below which readings drop out (more often the darker)
+    glossy_objects: list[str] = field(default_factory=lambda: ["monitor", "cup"])  # [realistic] static objects with a glossy surface (names in the room builder)
+    glossy_angle: float = 25.0  # [realistic] degrees: glossy surfaces seen closer to head-on than this saturate the IR camera (no reading)
+    glossy_dropout_prob: float = 0.3  # [realistic] probability of a hole elsewhere on a glossy surface
+    hole_blob_px: float = 2.0  # [realistic] std (pixels) of the smoothing of the random field behind grazing, dark and glossy holes (holes come in blobs)
 
 
 @dataclass
@@ -51,6 +85,7 @@ class RoomConfig:
     size: list[float] = field(default_factory=lambda: [6.0, 5.0, 3.0])  # metres; room extent along x, y, z
     furniture: bool = True  # tables, shelves, boxes, posters, chairs; false = bare room
     texture_scale: float = 1.0  # multiplies every texture frequency (1 = about 2 cm finest detail)
+    texture_contrast: float = 1.0  # multiplies the texture contrast and colour blotches of the room's surfaces (not the actors'); < 1 = plainer walls, desks and floors, as in real offices
     scene_seed: int = 0  # seed of textures and colours (the room looks the same for every sequence seed)
 
 

@@ -2,12 +2,20 @@
 
 Output folder::
 
-    rgb.txt depth.txt groundtruth.txt      TUM lists; groundtruth = camera-to-world "t tx ty tz qx qy qz qw"
-    rgb/<t>.png depth/<t>.png              8-bit RGB, 16-bit depth (depth_scale units per metre, 0 = invalid)
-    dynamic_mask/<t>.png                   255 where the pixel sees a moving object (person, balloon, box)
+    rgb.txt depth.txt groundtruth.txt      TUM lists; groundtruth = camera-to-world "t tx ty tz qx qy qz qw" at the colour timestamps
+    rgb/<t>.png depth/<td>.png             8-bit RGB, 16-bit depth (depth_scale units per metre, 0 = invalid); under the
+                                           realistic sensor the depth frames have their own times td (associate them, data.max_dt)
+    dynamic_mask/<t>.png                   255 where the pixel sees a moving object (person, balloon, box), at the colour frame's instant
     semantic_mask/<t>.png                  255 where the person prior says "person" (balloons and boxes never)
     static_points.ply static_mesh.ply      static scene only, metres, world frame of groundtruth.txt
-    manifest.json                          preset, seed, intrinsics, generator version, per-frame coverage
+    manifest.json                          preset, seed, intrinsics, generator version, sensor profile and values, per-frame coverage
+
+Sensor profiles (``sensor.profile``): ``ideal`` is generator 1.2's sensor (global-shutter snapshots, colour, depth
+and ground truth at the same instants, constant colour noise), byte for byte; ``realistic`` (the default) is a
+hand-held Kinect v1: rolling shutter and motion blur (``shutter.py``), auto-exposure, vignetting, lens blur,
+shot/read noise, Bayer mosaic, response curve (``exposure.py``), a disparity depth sensor with flying pixels and
+holes (``depth_kinect.py``), and depth frames at their own offset, jittered times. The colour timestamp is the
+mid-exposure instant of the middle row; the dynamic mask is what each row sees at its mid-exposure instant.
 
 Random streams are keyed by (seed, purpose[, frame]) so each frame can be rendered on its own
 and the same preset + seed give byte-identical files.
@@ -25,26 +33,30 @@ import cv2
 import numpy as np
 import torch
 
-from dgslam.config import ConfigError, load_typed, to_dict
+from dgslam.config import ConfigError, field_comments, load_typed, to_dict
 from dgslam.data.synthetic.actors import KIND_BALLOON, KIND_BOX, KIND_NAMES, KIND_PERSON, Balloon, MovingBox, Person
-from dgslam.data.synthetic.config import SyntheticPreset
+from dgslam.data.synthetic.config import SensorConfig, SyntheticPreset
+from dgslam.data.synthetic.depth_kinect import measure_depth_realistic
+from dgslam.data.synthetic.exposure import auto_exposure, measure_color_realistic
 from dgslam.data.synthetic.materials import MaterialTable
 from dgslam.data.synthetic.mesh import sample_surface, write_mesh_ply, write_point_ply
-from dgslam.data.synthetic.render import Renderer, RenderOutput, merge_parts
+from dgslam.data.synthetic.render import DynamicGeometry, Renderer, RenderOutput, merge_parts
 from dgslam.data.synthetic.scene import StaticScene, build_room
 from dgslam.data.synthetic.sensor import measure_color, measure_depth, semantic_prior
 from dgslam.data.synthetic.texture import SolidTexture
-from dgslam.data.synthetic.trajectory import camera_trajectory
+from dgslam.data.synthetic.shutter import expose_colour
+from dgslam.data.synthetic.trajectory import CameraPath
 from dgslam.geometry.camera import Intrinsics
 from dgslam.geometry.se3 import rotmat_to_quat
 from dgslam.utils.io import write_bytes_atomic, write_json_atomic, write_text_atomic
 
-GENERATOR_VERSION = "1.2"  # bump whenever the files written for a given preset + seed change (it keys the cache)
+GENERATOR_VERSION = "1.3"  # bump whenever the files written for a given preset + seed change (it keys the cache)
 PRESET_DIR = Path(__file__).resolve().parents[3] / "configs" / "synthetic"
 TUM_FR3 = Intrinsics(fx=535.4, fy=539.2, cx=320.1, cy=247.6, width=640, height=480)
 
 # purposes of the random streams
-_RNG_CAMERA, _RNG_ACTORS, _RNG_POINTS, _RNG_SENSOR = 1, 2, 3, 4
+_RNG_CAMERA, _RNG_ACTORS, _RNG_POINTS, _RNG_SENSOR, _RNG_EXPOSURE, _RNG_DEPTH_TIME = 1, 2, 3, 4, 5, 6
+METERING_SIZE = (64, 48)  # pixels of the small render each frame's auto-exposure meters
 
 
 def preset_path(preset: str | os.PathLike) -> Path:
@@ -107,6 +119,27 @@ def validate_preset(cfg: SyntheticPreset, source: str = "<preset>") -> None:
             bad(f"sensor.{k}", getattr(s, k), "a probability in [0, 1]")
     if not 0 <= cfg.prior.missed_frame_prob <= 1:
         bad("prior.missed_frame_prob", cfg.prior.missed_frame_prob, "a probability in [0, 1]")
+    for k in ("exposure_ms", "readout_ms", "depth_jitter_ms", "ae_drift", "shot_noise", "read_noise", "optics_blur_px",
+              "dark_return", "hole_blob_px"):
+        positive(f"sensor.{k}", getattr(s, k), strict=False)
+    for k in ("blur_step_px", "max_subframes", "gamma", "disparity_focal_px", "disparity_baseline", "disparity_subpixel"):
+        positive(f"sensor.{k}", getattr(s, k))
+    half = 500.0 / s.fps
+    if abs(s.depth_offset_ms) + 3 * s.depth_jitter_ms >= half:
+        bad("sensor.depth_offset_ms", s.depth_offset_ms, f"|offset| + 3 x depth_jitter_ms under half a frame period ({half:.1f} ms), so each colour frame's depth is its own")
+    for k in ("ae_target", "ae_rate", "flying_pixel_prob", "glossy_dropout_prob"):
+        if not 0 <= getattr(s, k) <= 1:
+            bad(f"sensor.{k}", getattr(s, k), "a number in [0, 1]")
+    if not 0 <= s.vignetting < 1:
+        bad("sensor.vignetting", s.vignetting, "a number in [0, 1)")
+    if len(s.ae_gain_range) != 2 or not 0 < s.ae_gain_range[0] <= s.ae_gain_range[1]:
+        bad("sensor.ae_gain_range", s.ae_gain_range, "[min, max] with 0 < min <= max")
+    if len(s.depth_border) != 4 or min(s.depth_border) < 0:
+        bad("sensor.depth_border", s.depth_border, "[left, top, right, bottom] pixels >= 0")
+    if len(s.grazing_angle) != 2 or not 0 <= s.grazing_angle[0] < s.grazing_angle[1] <= 90:
+        bad("sensor.grazing_angle", s.grazing_angle, "[start, full] degrees with 0 <= start < full <= 90")
+    if not 0 <= s.glossy_angle <= 90:
+        bad("sensor.glossy_angle", s.glossy_angle, "degrees in [0, 90]")
     c = cfg.camera
     for k in ("center", "look_at", "trans_amplitude", "rot_amplitude"):
         vec3(f"camera.{k}", getattr(c, k))
@@ -115,6 +148,7 @@ def validate_preset(cfg: SyntheticPreset, source: str = "<preset>") -> None:
     positive("camera.components", c.components)
     vec3("room.size", cfg.room.size)
     positive("room.texture_scale", cfg.room.texture_scale)
+    positive("room.texture_contrast", cfg.room.texture_contrast, strict=False)
 
     def waypoints(key, wps):
         if not wps or any(len(w) != 2 for w in wps):
@@ -143,17 +177,46 @@ def intrinsics_of(cfg: SyntheticPreset) -> Intrinsics:
     return TUM_FR3 if (s.width, s.height) == (640, 480) else TUM_FR3.scaled(s.width, s.height)
 
 
+def realistic_keys() -> set[str]:
+    """Names of the ``sensor`` keys that only the realistic profile reads (documented "[realistic]")."""
+    return {k for k, doc in field_comments(SensorConfig).items() if doc.startswith("[realistic]")}
+
+
+def sensor_values_used(s: SensorConfig) -> dict:
+    """The sensor keys the profile of ``s`` reads, with their values (for the manifest)."""
+    d = to_dict(s)
+    if s.profile == "ideal":
+        return {k: v for k, v in d.items() if k not in realistic_keys()}
+    return {k: v for k, v in d.items() if k != "color_noise"}
+
+
 @dataclass
 class World:
     """Everything needed to render any frame of a preset."""
 
     cfg: SyntheticPreset
     intr: Intrinsics
-    times: np.ndarray  # [N] seconds
-    poses: np.ndarray  # [N, 4, 4] camera-to-world
+    times: np.ndarray  # [N] seconds, colour timestamps (and ground truth)
+    poses: np.ndarray  # [N, 4, 4] camera-to-world at the colour timestamps
     static: StaticScene
     renderer: Renderer
     actors: list  # [(kind, actor)]
+    path: CameraPath | None = None  # the camera at any time (seconds after times[0])
+    depth_times: np.ndarray | None = None  # [N] seconds, depth frame timestamps (= times under the ideal profile)
+    gains: np.ndarray | None = None  # [N] auto-exposure gain per colour frame (realistic)
+    ir_reflectance: np.ndarray | None = None  # [M] infrared reflectance per material id (realistic depth holes)
+    glossy: np.ndarray | None = None  # [M] bool, glossy materials (realistic depth holes)
+
+    def pose_at(self, t: np.ndarray) -> np.ndarray:
+        """Camera-to-world poses ``[N, 4, 4]`` at absolute timestamps ``t [N]`` seconds."""
+        return self.path(np.atleast_1d(np.asarray(t, float)) - self.times[0])
+
+
+def dynamic_geometry(world: World, t: float) -> DynamicGeometry | None:
+    """The moving parts at ``t`` seconds after the first frame, merged (None when the preset has none)."""
+    if not world.actors:
+        return None
+    return merge_parts([(kind, k + 1, a.parts(t)) for k, (kind, a) in enumerate(world.actors)])
 
 
 def build_world(cfg: SyntheticPreset) -> World:
@@ -172,9 +235,44 @@ def build_world(cfg: SyntheticPreset) -> World:
     static = build_room(cfg.room, chairs, mats)
     texture = SolidTexture(cfg.room.scene_seed, cfg.room.texture_scale)
     X, Y, Z = cfg.room.size
-    renderer = Renderer(static, mats.arrays(), texture, light=np.array([X / 2, Y / 2, Z - 0.05]))
-    poses = camera_trajectory(cfg.camera, times, np.random.default_rng([cfg.seed, _RNG_CAMERA]))
-    return World(cfg, intrinsics_of(cfg), times, poses, static, renderer, actors)
+    materials = mats.arrays()
+    if cfg.room.texture_contrast != 1.0:  # plainer room surfaces (the actors keep theirs)
+        ids = np.unique(static.material)
+        k = np.float32(cfg.room.texture_contrast)
+        materials.contrast[ids] *= k
+        materials.second[ids] = materials.base[ids] + (materials.second[ids] - materials.base[ids]) * k
+    renderer = Renderer(static, materials, texture, light=np.array([X / 2, Y / 2, Z - 0.05]))
+    path = CameraPath(cfg.camera, duration, np.random.default_rng([cfg.seed, _RNG_CAMERA]))
+    poses = path(times - times[0])
+    world = World(cfg, intrinsics_of(cfg), times, poses, static, renderer, actors, path, depth_times=times)
+    if cfg.sensor.profile == "realistic":
+        _realistic_sensor_state(world)
+    return world
+
+
+def _realistic_sensor_state(world: World) -> None:
+    """Depth timestamps, auto-exposure gains and the materials' infrared properties of a realistic sensor."""
+    cfg, s = world.cfg, world.cfg.sensor
+    n = len(world.times)
+    rng = np.random.default_rng([cfg.seed, _RNG_DEPTH_TIME])
+    jitter = np.clip(rng.standard_normal(n), -3, 3) * s.depth_jitter_ms
+    world.depth_times = world.times + (s.depth_offset_ms + jitter) / 1000.0
+    mats = world.renderer.materials
+    lum = np.array([0.2126, 0.7152, 0.0722], np.float32)
+    world.ir_reflectance = 0.5 * (mats.base @ lum + mats.second @ lum)
+    names = np.array(world.static.names)
+    unknown = sorted(set(s.glossy_objects) - set(names.tolist()))
+    if unknown:
+        raise ConfigError(f"preset {cfg.name!r}: key 'sensor.glossy_objects' names {unknown}: not objects of the room (known: {', '.join(sorted(set(names.tolist())))})")
+    glossy_tri = np.isin(names[world.static.obj], list(s.glossy_objects))
+    world.glossy = np.zeros(len(mats.base), bool)
+    world.glossy[np.unique(world.static.material[glossy_tri])] = True
+    small = world.intr.scaled(*METERING_SIZE)
+    metering = []
+    for i in range(n):
+        r = world.renderer.render(world.poses[i], small, dynamic_geometry(world, float(world.times[i] - world.times[0])))
+        metering.append(np.power(r.rgb, s.gamma))
+    world.gains = auto_exposure(metering, s, np.random.default_rng([cfg.seed, _RNG_EXPOSURE]))
 
 
 def render_view(world: World, i: int, dynamic: bool = True, T_wc: np.ndarray | None = None) -> RenderOutput:
@@ -193,11 +291,20 @@ class FrameImages:
     dynamic: np.ndarray  # [H, W] uint8, 255 = moving object
     semantic: np.ndarray  # [H, W] uint8, 255 = person prior
     kind: np.ndarray  # [H, W] int8 KIND_* (noise free)
+    subframes: int = 1  # sub-frames averaged into the colour image (realistic motion blur)
+
+
+def depth_view(world: World, i: int) -> RenderOutput:
+    """Noise-free render of depth frame ``i``: its own time and pose, the moving objects at that time, no shading."""
+    td = float(world.depth_times[i] - world.times[0])
+    return world.renderer.render(world.path(np.array([td]))[0], world.intr, dynamic_geometry(world, td), shade=False)
 
 
 def frame_images(world: World, i: int) -> FrameImages:
-    """Render frame ``i`` through the sensor model."""
+    """Render frame ``i`` through the sensor model of ``world.cfg.sensor.profile``."""
     cfg = world.cfg
+    if cfg.sensor.profile == "realistic":
+        return _frame_images_realistic(world, i)
     r = render_view(world, i)
     rng = np.random.default_rng([cfg.seed, _RNG_SENSOR, i])
     depth = measure_depth(r.depth, cfg.sensor, rng)
@@ -205,6 +312,21 @@ def frame_images(world: World, i: int) -> FrameImages:
     dyn = ((r.kind > 0) * 255).astype(np.uint8)
     sem = semantic_prior(r.kind == KIND_PERSON, cfg.prior, rng)
     return FrameImages(rgb, depth, dyn, sem, r.kind)
+
+
+def _frame_images_realistic(world: World, i: int) -> FrameImages:
+    cfg, s = world.cfg, world.cfg.sensor
+    t = float(world.times[i] - world.times[0])
+    col = expose_colour(
+        world.renderer, world.path, lambda tt: dynamic_geometry(world, tt), world.intr, t,
+        s.exposure_ms / 1000.0, s.readout_ms / 1000.0, s.gamma, s.blur_step_px, s.max_subframes,
+    )  # fmt: skip
+    rng = np.random.default_rng([cfg.seed, _RNG_SENSOR, i])
+    rgb = measure_color_realistic(col.linear, float(world.gains[i]), s, rng)
+    depth = measure_depth_realistic(depth_view(world, i), s, rng, world.ir_reflectance, world.glossy, world.intr.fx)
+    dyn = ((col.kind > 0) * 255).astype(np.uint8)
+    sem = semantic_prior(col.kind == KIND_PERSON, cfg.prior, rng)
+    return FrameImages(rgb, depth, dyn, sem, col.kind, col.subframes)
 
 
 def _png(path: Path, img: np.ndarray) -> None:
@@ -260,16 +382,18 @@ def write_sequence(cfg: SyntheticPreset, out: Path, progress: bool = True, timin
     coverage = {name: [] for k, name in KIND_NAMES.items() if k > 0}
     coverage["dynamic"] = []
     coverage["valid_depth"] = []
+    subframes = []
     # PNG encoding and writing run in one background thread (OpenCV releases the GIL), overlapping the next render
     with ThreadPoolExecutor(1) as writer:
         pending = []
         for i in tqdm(range(cfg.num_frames), desc=f"synthetic {cfg.name}", unit="frame", disable=not progress):
             f = frame_images(world, i)
-            ts = _ts(world.times[i])
-            for sub, img in (("rgb", f.rgb), ("depth", f.depth), ("dynamic_mask", f.dynamic), ("semantic_mask", f.semantic)):
-                pending.append(writer.submit(_png, out / sub / f"{ts}.png", img))
+            ts, tsd = _ts(world.times[i]), _ts(world.depth_times[i])
+            for sub, img, stamp in (("rgb", f.rgb, ts), ("depth", f.depth, tsd), ("dynamic_mask", f.dynamic, ts), ("semantic_mask", f.semantic, ts)):
+                pending.append(writer.submit(_png, out / sub / f"{stamp}.png", img))
             rgb_lines.append(f"{ts} rgb/{ts}.png")
-            depth_lines.append(f"{ts} depth/{ts}.png")
+            depth_lines.append(f"{tsd} depth/{tsd}.png")
+            subframes.append(f.subframes)
             t, q = world.poses[i, :3, 3], quats[i]
             gt_lines.append(ts + " " + " ".join(f"{x:.9f}" for x in (*t, *q)))
             for k, name in KIND_NAMES.items():
@@ -301,6 +425,14 @@ def write_sequence(cfg: SyntheticPreset, out: Path, progress: bool = True, timin
         "coverage_mean": {k: round(float(np.mean(v)), 5) for k, v in coverage.items()},
         "coverage_max": {k: round(float(np.max(v)), 5) for k, v in coverage.items()},
         "coverage_per_frame": coverage,
+        "sensor": {
+            "profile": cfg.sensor.profile,
+            "values_used": sensor_values_used(cfg.sensor),
+            "timestamp": "colour = mid-exposure of the middle row (ground truth at it); depth = global-shutter snapshot at its own timestamp",
+            "subframes_per_frame": subframes,
+            "gain_per_frame": [] if world.gains is None else [round(float(g), 5) for g in world.gains],
+            "depth_minus_colour_ms": [round(float(x), 3) for x in (world.depth_times - world.times) * 1000.0],
+        },
         "config": to_dict(cfg),
     }
     write_json_atomic(out / "manifest.json", manifest)

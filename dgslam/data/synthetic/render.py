@@ -70,13 +70,83 @@ class RenderOutput:
         depth: ``[H, W]`` float32 camera-z metres (0 where no surface is hit).
         kind: ``[H, W]`` int8 KIND_* of the nearest surface (-1 = none).
         instance: ``[H, W]`` int32 actor index (0 = static or none).
-        rgb: ``[H, W, 3]`` float32 shaded colour in [0, 1].
+        rgb: ``[H, W, 3]`` float32 shaded colour in [0, 1] (zeros when rendered with ``shade=False``).
+        normal: ``[H, W, 3]`` float32 world normal of the hit triangle (sign as stored; zeros where nothing is hit).
+        material: ``[H, W]`` int64 material id of the hit surface (0 where nothing is hit).
+        ray_dir: ``[H, W, 3]`` float32 world ray direction (camera-z component 1, so ``|ray_dir|`` = range / depth).
     """
 
     depth: np.ndarray
     kind: np.ndarray
     instance: np.ndarray
     rgb: np.ndarray
+    normal: np.ndarray | None = None
+    material: np.ndarray | None = None
+    ray_dir: np.ndarray | None = None
+
+
+@dataclass
+class Band:
+    """Rows ``[r0, r1)`` of a view whose moving objects are ``dynamic`` (one instant);
+    ``poses [K, 4, 4]`` camera-to-world poses those rows are seen from (first and last row under a rolling shutter)."""
+
+    r0: int
+    r1: int
+    dynamic: DynamicGeometry | None
+    poses: np.ndarray
+    key: int = -1  # with a DynamicScenes: the index of this band's instant in it (dynamic/poses then unused)
+
+
+COPY_SPACING = 60.0  # metres between the copies of a DynamicScenes (more than twice any room's diagonal)
+COPY_REACH = 25.0  # metres; a hit farther than this along a ray of a copy belongs to another copy (a miss)
+
+
+class DynamicScenes:
+    """The moving parts at several instants in one ray-casting scene (one acceleration structure).
+
+    Copy ``k`` is moved by ``offset[k]`` (a grid cell ``COPY_SPACING`` apart); a ray meant for instant ``k``
+    is moved by the same offset, so the nearest hit within ``COPY_REACH`` is the hit on copy ``k``.
+    """
+
+    def __init__(self, geometries: list[DynamicGeometry]):
+        self.count = len(geometries)
+        n = max(len(geometries), 1)
+        side = int(np.ceil(n ** (1 / 3)))
+        cells = np.stack(np.meshgrid(np.arange(side), np.arange(side), np.arange(side), indexing="ij"), -1).reshape(-1, 3)[:n]
+        self.offset = (cells - (side - 1) / 2) * COPY_SPACING  # centred, so coordinates stay small (float32)
+        V, F, tex = [], [], []
+        self.tri_start = np.zeros(n + 1, np.int64)
+        off = 0
+        for k, g in enumerate(geometries):
+            V.append(g.mesh.vertices)
+            F.append(g.mesh.triangles + off)
+            tex.append(g.tex)
+            off += len(g.mesh.vertices)
+            self.tri_start[k + 1] = self.tri_start[k] + len(g.mesh.triangles)
+        self._scene = None
+        if V and off:
+            # all instants as one geometry (triangles index the concatenated vertices and texture coordinates)
+            self.merged = DynamicGeometry(
+                Mesh(np.concatenate(V), np.concatenate(F)), np.concatenate(tex), np.concatenate([g.material for g in geometries]),
+                np.concatenate([g.kind for g in geometries]), np.concatenate([g.instance for g in geometries]),
+            )  # fmt: skip
+            shift = np.repeat(self.offset, [len(v) for v in V], 0)
+            self._scene = _scene(Mesh(self.merged.mesh.vertices + shift, self.merged.mesh.triangles))
+
+    def cast(self, rays: np.ndarray, key: np.ndarray) -> dict:
+        """Rays ``[N, 6]`` meant for instants ``key [N]`` -> ``t`` (inf = miss), primitive ids of ``merged``, uvs, normals."""
+        N = len(rays)
+        if self._scene is None or N == 0:
+            return {"t": np.full(N, np.inf, np.float32), "prim": np.zeros(N, np.int64), "uv": np.zeros((N, 2), np.float32), "normal": np.zeros((N, 3), np.float32)}
+        moved = rays.astype(np.float32, copy=True)
+        moved[:, :3] += self.offset[key].astype(np.float32)
+        h = self._scene.cast_rays(o3d.core.Tensor(moved))
+        t = h["t_hit"].numpy().reshape(-1).copy()
+        prim = h["primitive_ids"].numpy().reshape(-1).astype(np.int64)
+        ok = np.isfinite(t) & (t <= COPY_REACH)
+        ok &= (prim >= self.tri_start[key]) & (prim < self.tri_start[key + 1])
+        t[~ok] = np.inf
+        return {"t": t, "prim": np.where(ok, prim, 0), "uv": h["primitive_uvs"].numpy().reshape(-1, 2), "normal": h["primitive_normals"].numpy().reshape(-1, 3)}
 
 
 def pixel_directions(intr: Intrinsics) -> np.ndarray:
@@ -141,13 +211,33 @@ class Renderer:
         shade = AMBIENT + DIFFUSE * lam / (1 + 0.04 * dist * dist)
         return np.clip(albedo * shade[:, None], 0, 1)
 
-    def render(self, T_wc: np.ndarray, intr: Intrinsics, dynamic: DynamicGeometry | None = None) -> RenderOutput:
+    def render(self, T_wc: np.ndarray, intr: Intrinsics, dynamic: DynamicGeometry | None = None, shade: bool = True) -> RenderOutput:
         """Noise-free render from camera-to-world pose ``T_wc [4, 4]``; ``dynamic`` = the moving parts (or None)."""
+        rays = camera_rays(T_wc, intr, self.directions(intr))
+        return self.render_rays(rays, intr, [Band(0, intr.height, dynamic, T_wc[None])], shade)
+
+    def directions(self, intr: Intrinsics) -> np.ndarray:
+        """Camera-frame pixel directions ``[H, W, 3]`` of ``intr`` (cached)."""
         key = (intr.fx, intr.fy, intr.cx, intr.cy, intr.width, intr.height)
         if key not in self._dirs:
             self._dirs[key] = pixel_directions(intr)
-        rays = camera_rays(T_wc, intr, self._dirs[key])
+        return self._dirs[key]
+
+    def render_rays(
+        self, rays: np.ndarray, intr: Intrinsics, bands: list[Band], shade: bool = True, static_colour=None, origin: tuple[int, int] = (0, 0),
+        scenes: DynamicScenes | None = None, columns: tuple[int, int] | None = None,
+    ) -> RenderOutput:
+        """Noise-free render of the world rays ``rays [h, w, 6]`` (origin, direction with camera-z component 1).
+
+        The rays are the pixels of a window of ``intr``'s image whose top-left pixel is ``origin = (u0, v0)``
+        (the whole image by default). ``bands`` split the rows (image row numbers) by the instant their moving
+        objects are taken at (a global-shutter view has one band of all rows); ``static_colour(points [N, 3])
+        -> (rgb [N, 3], ok [N])`` may supply the colour of static hits (a reprojection cache); pixels it
+        declines are shaded here. With ``scenes``, every band's moving parts are its ``key`` in it and are cast
+        in one call over the image columns ``columns = (u0, u1)`` (all when None).
+        """
         H, W = rays.shape[:2]
+        ou, ov = origin
         hit = self._scene.cast_rays(o3d.core.Tensor(rays))
         t = hit["t_hit"].numpy().reshape(-1)
         prim = hit["primitive_ids"].numpy().reshape(-1)
@@ -160,35 +250,76 @@ class Renderer:
         tex = flat[:, :3] + t0[:, None] * flat[:, 3:]  # static texture coordinates = world point
         pts = tex.copy()
         material = self.static.material[np.where(valid, prim, 0)]
-        box = None
-        if dynamic is not None and len(dynamic.mesh.triangles):
-            box = _screen_box(dynamic.mesh.vertices, T_wc, intr)
-        if box is not None:
+
+        def take_nearer(pix, td, dp, uv, dn, dynamic):
+            """Let the moving parts' hits ``td`` at pixels ``pix`` replace the static ones they are in front of."""
+            near_sub = np.isfinite(td) & (~valid[pix] | (td < np.where(valid[pix], t[pix], np.inf)))
+            if not near_sub.any():
+                return
+            near = pix[near_sub]
+            td = td[near_sub]
+            dp = dp[near_sub].astype(np.int64)
+            uv = uv[near_sub]
+            tri = dynamic.mesh.triangles[dp]
+            w0 = (1 - uv[:, 0] - uv[:, 1])[:, None]
+            tex[near] = w0 * dynamic.tex[tri[:, 0]] + uv[:, :1] * dynamic.tex[tri[:, 1]] + uv[:, 1:] * dynamic.tex[tri[:, 2]]
+            t[near] = td
+            pts[near] = flat[near, :3] + td[:, None] * flat[near, 3:]
+            nrm[near] = dn[near_sub]
+            material[near] = dynamic.material[dp]
+            kind[near] = dynamic.kind[dp]
+            instance[near] = dynamic.instance[dp]
+            valid[near] = True
+
+        if scenes is not None:
+            c0, c1 = (0, W) if columns is None else (max(columns[0] - ou, 0), min(columns[1] - ou, W))
+            groups = [(b.key, np.arange(b.r0 - ov, b.r1 - ov)) for b in bands if b.key >= 0 and c1 > c0]
+            if groups:
+                pix = np.concatenate([(r[:, None] * W + np.arange(c0, c1)[None]).reshape(-1) for _, r in groups])
+                key = np.concatenate([np.full(len(r) * (c1 - c0), k, np.int64) for k, r in groups])
+                dh = scenes.cast(flat[pix], key)
+                take_nearer(pix, dh["t"], dh["prim"], dh["uv"], dh["normal"], scenes.merged)
+            bands = []
+        for band in bands:
+            dynamic = band.dynamic
+            box = None
+            if dynamic is not None and len(dynamic.mesh.triangles):
+                boxes = [_screen_box(dynamic.mesh.vertices, T, intr) for T in band.poses]
+                boxes = [b for b in boxes if b is not None]
+                if boxes:
+                    box = (
+                        max(min(b[0] for b in boxes), ou) - ou, min(max(b[1] for b in boxes), ou + W) - ou,
+                        max(min(b[2] for b in boxes), band.r0, ov) - ov, min(max(b[3] for b in boxes), band.r1, ov + H) - ov,
+                    )  # fmt: skip
+                    if box[0] >= box[1] or box[2] >= box[3]:
+                        box = None
+            if box is None:
+                continue
             u0, u1, v0, v1 = box
             sub = np.ascontiguousarray(rays[v0:v1, u0:u1])
             dh = _scene(dynamic.mesh).cast_rays(o3d.core.Tensor(sub))
             pix = (np.arange(v0, v1)[:, None] * W + np.arange(u0, u1)[None]).reshape(-1)
-            td = dh["t_hit"].numpy().reshape(-1)
-            near_sub = np.isfinite(td) & (~valid[pix] | (td < np.where(valid[pix], t[pix], np.inf)))
-            if near_sub.any():
-                near = pix[near_sub]
-                td = td[near_sub]
-                dp = dh["primitive_ids"].numpy().reshape(-1)[near_sub].astype(np.int64)
-                uv = dh["primitive_uvs"].numpy().reshape(-1, 2)[near_sub]
-                tri = dynamic.mesh.triangles[dp]
-                w0 = (1 - uv[:, 0] - uv[:, 1])[:, None]
-                tex[near] = w0 * dynamic.tex[tri[:, 0]] + uv[:, :1] * dynamic.tex[tri[:, 1]] + uv[:, 1:] * dynamic.tex[tri[:, 2]]
-                t[near] = td
-                pts[near] = flat[near, :3] + td[:, None] * flat[near, 3:]
-                nrm[near] = dh["primitive_normals"].numpy().reshape(-1, 3)[near_sub]
-                material[near] = dynamic.material[dp]
-                kind[near] = dynamic.kind[dp]
-                instance[near] = dynamic.instance[dp]
-                valid[near] = True
+            take_nearer(
+                pix, dh["t_hit"].numpy().reshape(-1), dh["primitive_ids"].numpy().reshape(-1),
+                dh["primitive_uvs"].numpy().reshape(-1, 2), dh["primitive_normals"].numpy().reshape(-1, 3), dynamic,
+            )  # fmt: skip
         rgb = np.zeros((H * W, 3), np.float32)
-        if valid.all():  # the usual case inside a closed room: no boolean-mask copies
-            rgb = self._shade(tex, material, pts, nrm)
-        elif valid.any():
-            rgb[valid] = self._shade(tex[valid], material[valid], pts[valid], nrm[valid])
+        if shade:
+            todo = valid
+            if static_colour is not None:
+                stat = np.flatnonzero(valid & (kind == KIND_STATIC))
+                col, ok = static_colour(pts[stat])
+                rgb[stat[ok]] = col[ok]
+                todo = valid.copy()
+                todo[stat[ok]] = False
+            if todo.all():  # the usual case inside a closed room: no boolean-mask copies
+                rgb = self._shade(tex, material, pts, nrm)
+            elif todo.any():
+                rgb[todo] = self._shade(tex[todo], material[todo], pts[todo], nrm[todo])
         depth = np.where(valid, t, 0).astype(np.float32)
-        return RenderOutput(depth.reshape(H, W), kind.reshape(H, W), instance.reshape(H, W), rgb.reshape(H, W, 3))
+        nrm = np.where(valid[:, None], nrm, 0).astype(np.float32)
+        material = np.where(valid, material, 0)
+        return RenderOutput(
+            depth.reshape(H, W), kind.reshape(H, W), instance.reshape(H, W), rgb.reshape(H, W, 3),
+            nrm.reshape(H, W, 3), material.reshape(H, W), rays[..., 3:],
+        )  # fmt: skip

@@ -52,7 +52,11 @@ class WanderPath:
     def __call__(self, t) -> np.ndarray:
         """Position on the curve at times ``t [N]`` seconds -> ``[N, D]``."""
         t = np.atleast_1d(np.asarray(t, float))
-        s = np.interp(self.arclength(t), self.ell_grid, self.s_grid)
+        ell = self.arclength(t)
+        s = np.interp(ell, self.ell_grid, self.s_grid)
+        if (ell < 0).any():  # just before t = 0 (the first frame's exposure): extend the curve linearly in s
+            slope = (self.ell_grid[1] - self.ell_grid[0]) / max(self.s_grid[1] - self.s_grid[0], 1e-12)
+            s = np.where(ell < 0, ell / max(slope, 1e-12), s)
         return self.curve(s)
 
 
@@ -77,20 +81,37 @@ def rot_axis(axis: int, angle: float) -> np.ndarray:
     return R
 
 
+class CameraPath:
+    """The hand-held camera of ``cfg`` as a continuous function of time (seconds after the first frame).
+
+    Built once per sequence (the random wander paths are drawn from ``rng`` here), then evaluated at any
+    times: the frame timestamps, and the sub-frame, row and depth-frame times of the realistic sensor.
+    ``duration`` only sets how far ahead the arc-length tables reach (one second more is always kept).
+    """
+
+    def __init__(self, cfg: CameraPathConfig, duration: float, rng: np.random.Generator):
+        self.cfg = cfg
+        self.pos_path = WanderPath(rng, cfg.trans_amplitude, cfg.trans_speed, cfg.speed_variation, cfg.components, duration)
+        self.rot_path = WanderPath(rng, cfg.rot_amplitude, cfg.rot_speed, cfg.speed_variation, cfg.components, duration)
+        self.center = np.asarray(cfg.center, float)
+        self.look_at = np.asarray(cfg.look_at, float)
+        self.R_fixed = look_rotation(self.center, self.look_at)
+
+    def __call__(self, t) -> np.ndarray:
+        """Camera-to-world poses ``[N, 4, 4]`` at times ``t [N]`` (seconds after the first frame)."""
+        t = np.atleast_1d(np.asarray(t, float))
+        pos = self.center + self.pos_path(t)
+        ang = np.deg2rad(self.rot_path(t))
+        poses = np.tile(np.eye(4), (len(t), 1, 1))
+        for i in range(len(t)):
+            R0 = look_rotation(pos[i], self.look_at) if self.cfg.follow_look_at else self.R_fixed
+            yaw, pitch, roll = ang[i]
+            poses[i, :3, :3] = R0 @ rot_axis(1, yaw) @ rot_axis(0, pitch) @ rot_axis(2, roll)
+            poses[i, :3, 3] = pos[i]
+        return poses
+
+
 def camera_trajectory(cfg: CameraPathConfig, times: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Camera-to-world poses ``[N, 4, 4]`` at ``times [N]`` seconds for the hand-held path ``cfg``."""
     duration = float(times[-1] - times[0]) if len(times) else 0.0
-    t = times - times[0]
-    pos_path = WanderPath(rng, cfg.trans_amplitude, cfg.trans_speed, cfg.speed_variation, cfg.components, duration)
-    rot_path = WanderPath(rng, cfg.rot_amplitude, cfg.rot_speed, cfg.speed_variation, cfg.components, duration)
-    center = np.asarray(cfg.center, float)
-    pos = center + pos_path(t)
-    ang = np.deg2rad(rot_path(t))
-    poses = np.tile(np.eye(4), (len(t), 1, 1))
-    R_fixed = look_rotation(center, np.asarray(cfg.look_at, float))
-    for i in range(len(t)):
-        R0 = look_rotation(pos[i], np.asarray(cfg.look_at, float)) if cfg.follow_look_at else R_fixed
-        yaw, pitch, roll = ang[i]
-        poses[i, :3, :3] = R0 @ rot_axis(1, yaw) @ rot_axis(0, pitch) @ rot_axis(2, roll)
-        poses[i, :3, 3] = pos[i]
-    return poses
+    return CameraPath(cfg, duration, rng)(times - times[0])
