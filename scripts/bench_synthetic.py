@@ -1,13 +1,14 @@
 #!/usr/bin/env python
-"""Time the synthetic generator: full sequences (render + sensor + PNG writing) per preset.
+"""Time the synthetic generator: full sequences (render + sensor + PNG writing) per preset and sensor profile.
 
-Prints one table row per preset: frames, seconds for the frames (wall and CPU), frames/s, the
-one-off setup (world, static cloud and mesh), and the ratio of the frame time to the target of
-60 s per 100 frames. The machine may be shared: the CPU column counts this process only.
+Prints one table row per (preset, profile): frames, seconds for the frames (wall, and CPU including the
+worker processes), frames/s, the wall time over the first profile's (by default ``ideal``, generator 1.2's
+sensor in one process, so the ratio is the realistic sensor's cost against today's), the ratio to the
+target of 60 s per 100 frames, and the one-off setup (world, static cloud and mesh).
 
 Usage::
 
-    python scripts/bench_synthetic.py --presets walking_xyz crowd --frames 100
+    python scripts/bench_synthetic.py --presets static walking_xyz crowd rpy_fast --frames 100
 """
 import argparse
 import os
@@ -32,27 +33,33 @@ def main() -> int:
     ap.add_argument("--presets", nargs="+", default=["static", "walking_xyz", "crowd"], help="preset names or YAML paths")
     ap.add_argument("--frames", type=int, default=100, help="frames per preset")
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
+    ap.add_argument("--profiles", default="ideal,realistic", help="comma-separated sensor profiles, each run per preset (the first is the reference of the ratio column)")
+    ap.add_argument("--workers", type=int, default=0, help="frame-rendering processes of the realistic runs (0 = default); ideal runs use 1, as generator 1.2 did")
     add_override_argument(ap)
     args = ap.parse_intermixed_args()
     torch.set_num_threads(args.threads)
+    profiles = [p for p in args.profiles.split(",") if p]
     rows = []
     for p in args.presets:
-        cfg = load_preset(p, [f"num_frames={args.frames}"] + list(args.overrides))
-        t: dict = {}
-        with tempfile.TemporaryDirectory(prefix="bench_synthetic_") as d:
-            write_sequence(cfg, Path(d), progress=False, timings=t)
-        rows.append((cfg.name, cfg.num_frames, f"{cfg.sensor.width}x{cfg.sensor.height}", t))
-        print(f"  {cfg.name}: {t['frames_wall']:.1f} s", file=sys.stderr)
+        ref = None
+        for prof in profiles:
+            cfg = load_preset(p, [f"num_frames={args.frames}", f"sensor.profile={prof}"] + list(args.overrides))
+            t: dict = {}
+            with tempfile.TemporaryDirectory(prefix="bench_synthetic_") as d:
+                write_sequence(cfg, Path(d), progress=False, timings=t, workers=1 if prof == "ideal" else args.workers)
+            ref = t["frames_wall"] if ref is None else ref
+            rows.append((cfg.name, prof, t["workers"], cfg.num_frames, f"{cfg.sensor.width}x{cfg.sensor.height}", t, t["frames_wall"] / ref))
+            print(f"  {cfg.name} {prof}: {t['frames_wall']:.1f} s", file=sys.stderr)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"\nload average (1 min) at the end: {load:.1f} on {os.cpu_count()} CPUs\n")
-    head = "| preset | frames | size | frames wall s | frames CPU s | frames/s (wall) | frames/s (CPU) | wall / target | setup wall s |"
+    head = "| preset | profile | workers | frames | size | frames wall s | frames CPU s | frames/s (wall) | wall / first profile | wall / 60 s per 100 | setup wall s |"
     print(head)
-    print("|---|---:|---|---:|---:|---:|---:|---:|---:|")
-    for name, n, size, t in rows:
+    print("|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|")
+    for name, prof, workers, n, size, t, ratio in rows:
         target = TARGET_S_PER_100 * n / 100.0
         print(
-            f"| {name} | {n} | {size} | {t['frames_wall']:.1f} | {t['frames_cpu']:.1f} | {n / t['frames_wall']:.2f} | "
-            f"{n / t['frames_cpu']:.2f} | {t['frames_wall'] / target:.2f} | {t['setup_wall']:.1f} |"
+            f"| {name} | {prof} | {workers} | {n} | {size} | {t['frames_wall']:.1f} | {t['frames_cpu']:.1f} | {n / t['frames_wall']:.2f} | "
+            f"{ratio:.2f} | {t['frames_wall'] / target:.2f} | {t['setup_wall']:.1f} |"
         )
     return 0
 

@@ -24,11 +24,12 @@ def main() -> int:
     ap.add_argument("--out", required=True, help="output folder (must be empty or absent unless --overwrite)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     ap.add_argument("--threads", type=int, default=2, help="torch/numpy-side threads (at most 2 on shared machines)")
+    ap.add_argument("--workers", type=int, default=0, help="frame-rendering processes (0 = 2 on a machine with 2+ cores; the files do not depend on it)")
     add_override_argument(ap)
     args = ap.parse_intermixed_args()
     torch.set_num_threads(args.threads)
     cfg = load_preset(args.preset, args.overrides)
-    out = generate_sequence(cfg, args.out, overwrite=args.overwrite)
+    out = generate_sequence(cfg, args.out, overwrite=args.overwrite, workers=args.workers)
     print(f"wrote {cfg.num_frames} frames of preset '{cfg.name}' (seed {cfg.seed}) to {out}")
     return 0
 

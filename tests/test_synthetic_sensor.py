@@ -235,6 +235,11 @@ def test_dynamic_mask_is_at_the_colour_instant():
         f = frame_images(w, i)
         assert f.subframes > 1
         assert np.array_equal(f.dynamic > 0, render_view(w, i).kind > 0)
+    # no exposure time and no readout: one snapshot, whose labels are the global-shutter render's
+    w0 = build_world(load_preset("crowd", SMALL + ["sensor.readout_ms=0", "sensor.exposure_ms=0"]))
+    f = frame_images(w0, 3)
+    assert f.subframes == 1 and f.dynamic.any()
+    assert np.array_equal(f.dynamic > 0, render_view(w0, 3).kind > 0)
 
 
 # ----------------------------------------------------------------------------- the depth sensor
@@ -304,13 +309,13 @@ def test_grazing_and_dark_surfaces_lose_readings_flying_pixels_mix_depths():
 def test_colour_pipeline_gain_vignetting_noise_and_bayer():
     H, W = 64, 96
     flat = np.full((H, W, 3), 0.2, np.float32)
-    cfg = SensorConfig(vignetting=0.0, optics_blur_px=0.0, bayer=False, noise=False, gamma=1.0)
+    cfg = SensorConfig(vignetting=0.0, optics_blur_px=0.0, bayer=False, noise=False, gamma=1.0, sharpen=0.0)
     out = measure_color_realistic(flat, 2.0, cfg, np.random.default_rng(0))
     assert np.all(out == round(255 * 0.4))  # gain 2 on a linear camera
     v = vignette(H, W, 0.3)
     assert v[H // 2, W // 2] == pytest.approx(1.0, abs=0.01) and v[0, 0] == pytest.approx(0.7) and v[-1, -1] == pytest.approx(0.7)
     # shot + read noise: the std grows as sqrt(shot^2 x + read^2) (8-bit linear units)
-    cfg = SensorConfig(vignetting=0.0, optics_blur_px=0.0, bayer=False, noise=True, gamma=1.0, shot_noise=6.0, read_noise=1.0)
+    cfg = SensorConfig(vignetting=0.0, optics_blur_px=0.0, bayer=False, noise=True, gamma=1.0, shot_noise=6.0, read_noise=1.0, sharpen=0.0)
     for x in (0.1, 0.6):
         o = measure_color_realistic(np.full((200, 200, 3), x, np.float32), 1.0, cfg, np.random.default_rng(3)).astype(float)
         assert o.std() == pytest.approx(np.sqrt(36 * x + 1), rel=0.06)
@@ -318,7 +323,16 @@ def test_colour_pipeline_gain_vignetting_noise_and_bayer():
     cfg = SensorConfig(vignetting=0.0, optics_blur_px=0.0, bayer=True, noise=False, gamma=2.2)
     col = np.array([0.1, 0.3, 0.6], np.float32)
     o = measure_color_realistic(np.broadcast_to(col, (H, W, 3)).copy(), 1.0, cfg, np.random.default_rng(0))
-    assert np.abs(o[4:-4, 4:-4].astype(float) - 255 * col ** (1 / 2.2)).max() <= 1.0
+    assert np.abs(o[4:-4, 4:-4].astype(float) - 255 * col ** (1 / 2.2)).max() <= 1.0  # (sharpening leaves flat areas alone)
+    # edge enhancement: an unsharp mask overshoots on both sides of a step by amount * (step - blurred step)
+    step = np.full((H, W, 3), 0.2, np.float32)
+    step[:, W // 2 :] = 0.6
+    cfg = SensorConfig(vignetting=0.0, optics_blur_px=0.0, bayer=False, noise=False, gamma=1.0, sharpen=1.0, sharpen_px=1.0)
+    o = measure_color_realistic(step, 1.0, cfg, np.random.default_rng(0))[H // 2, :, 0].astype(float)
+    ref = cv2.GaussianBlur(step[..., 0], (0, 0), 1.0, borderType=cv2.BORDER_REFLECT)[H // 2]
+    want = step[H // 2, :, 0] + (step[H // 2, :, 0] - ref)
+    assert np.abs(o - np.round(255 * want)).max() <= 1.0
+    assert o[W // 2] > 255 * 0.6 + 10 and o[W // 2 - 1] < 255 * 0.2 - 10
 
 
 def test_auto_exposure_reacts_to_brightness_and_settles():
@@ -355,3 +369,28 @@ def test_bad_sensor_values_name_the_key(override, key):
 def test_unknown_glossy_object_is_named():
     with pytest.raises(ConfigError, match="glossy_objects.*teapot"):
         build_world(load_preset("static", SMALL + ["sensor.glossy_objects=[teapot]"]))
+
+
+@pytest.mark.parametrize("preset", ["walking_halfsphere", "rpy_fast"])
+def test_batched_camera_path_matches_the_per_time_one(preset):
+    w = build_world(load_preset(preset, ["sensor.profile=ideal", "sensor.width=32", "sensor.height=24"]))
+    t = np.linspace(-0.05, 3.0, 301)  # also just before the first frame (the first exposure)
+    assert np.abs(w.path(t) - w.path.batch(t)).max() < 1e-12
+    assert np.all(np.isfinite(w.path(np.array([-0.03]))))
+
+
+def test_worker_processes_write_the_same_files(tmp_path):
+    import hashlib
+
+    from dgslam.data.synthetic.generate import write_sequence
+
+    cfg = load_preset("crowd", ["sensor.width=64", "sensor.height=48", "static_points_spacing=0.1", "num_frames=24"])
+    hashes = []
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        out.mkdir()
+        t: dict = {}
+        write_sequence(cfg, out, progress=False, timings=t, workers=workers)
+        assert t["workers"] == workers
+        hashes.append({str(p.relative_to(out)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(out.rglob("*")) if p.is_file()})
+    assert hashes[0] == hashes[1] and len(hashes[0]) == 4 * 24 + 6

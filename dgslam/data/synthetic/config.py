@@ -28,7 +28,7 @@ class SensorConfig:
     random_dropout_prob: float = 0.002  # probability that any other reading drops out
     color_noise: float = 2.0  # ideal only: std of additive colour noise, 8-bit units (realistic: shot_noise / read_noise)
     # --- [realistic] colour timing: a colour timestamp (and its ground-truth pose) is the mid-exposure instant of the middle row
-    exposure_ms: float = 20.0  # [realistic] exposure time of every row, ms (motion blur: sub-frame renders averaged in linear light); 0 = no blur
+    exposure_ms: float = 12.0  # [realistic] exposure time of every row, ms (motion blur: sub-frame renders averaged in linear light); 0 = no blur
     readout_ms: float = 25.0  # [realistic] rolling shutter: time from the first row's exposure to the last row's, ms; 0 = global shutter
     blur_step_px: float = 2.0  # [realistic] most image motion (pixels) between consecutive sub-frames or between the rows of one object time band; sets the sub-frame and band counts per frame (steps under about twice optics_blur_px do not show)
     max_subframes: int = 16  # [realistic] cap on the sub-frames averaged per colour frame
@@ -44,8 +44,10 @@ class SensorConfig:
     gamma: float = 2.2  # [realistic] camera response: output = linear^(1 / gamma); the renderer's colours are taken as output at gain 1
     shot_noise: float = 4.0  # [realistic] photon noise std at full scale, 8-bit linear units (std grows with sqrt(signal))
     read_noise: float = 1.0  # [realistic] signal-independent noise std, 8-bit linear units
-    optics_blur_px: float = 0.6  # [realistic] std of the Gaussian lens blur, pixels; 0 = none
-    bayer: bool = True  # [realistic] sample through an RGGB Bayer mosaic and demosaic it (OpenCV bilinear), as the Kinect's colour camera does
+    optics_blur_px: float = 0.3  # [realistic] std of the Gaussian lens blur, pixels; 0 = none
+    sharpen: float = 0.7  # [realistic] amount of the camera's unsharp-mask edge enhancement on the output (gamma) image, radius sharpen_px; 0 = none
+    sharpen_px: float = 1.0  # [realistic] std (pixels) of the blur the unsharp mask subtracts
+    bayer: bool = True  # [realistic] sample through an RGGB Bayer mosaic and demosaic it (OpenCV edge-aware), as the Kinect's colour camera does
     # --- [realistic] depth: Kinect v1 disparity sensor
     disparity_focal_px: float = 580.0  # [realistic] IR camera focal length, pixels (disparity = focal * baseline / z)
     disparity_baseline: float = 0.075  # [realistic] projector-camera baseline, metres
@@ -87,6 +89,7 @@ class RoomConfig:
     texture_scale: float = 1.0  # multiplies every texture frequency (1 = about 2 cm finest detail)
     texture_contrast: float = 1.0  # multiplies the texture contrast and colour blotches of the room's surfaces (not the actors'); < 1 = plainer walls, desks and floors, as in real offices
     scene_seed: int = 0  # seed of textures and colours (the room looks the same for every sequence seed)
+    clutter: int = 0  # sheets of paper, books and small boxes with hard-edged high-contrast patterns scattered on the two tables (desk clutter, as in real offices); 0 = none
 
 
 @dataclass

@@ -5,8 +5,10 @@ Pipeline of one frame (linear light in, 8-bit RGB out)::
     x = gain * vignette(u, v) * linear              linear = render ** gamma, so gain 1 reproduces the render
     x = GaussianBlur(x, optics_blur_px)             lens point-spread function
     raw = RGGB mosaic of x + N(0, sqrt(shot^2 x + read^2) / 255)   photon and read noise per photosite
-    raw = clip(raw, 0, 1); rgb = bilinear demosaic  (OpenCV), 8-bit saturation before the response
-    out = round(255 * rgb ** (1 / gamma))           camera response curve
+    raw = clip(raw, 0, 1); rgb = edge-aware demosaic (OpenCV), 8-bit saturation before the response
+    out = rgb ** (1 / gamma)                         camera response curve
+    out = out + sharpen * (out - GaussianBlur(out, sharpen_px))   the image processor's edge enhancement
+    out = round(255 * out), clipped                 8 bit
 
 The auto-exposure gain of frame ``i`` comes from a controller run once over the whole sequence on a
 small metering render of every frame (:func:`auto_exposure`), so each frame can still be made on its own.
@@ -78,7 +80,10 @@ def measure_color_realistic(linear: np.ndarray, gain: float, cfg: SensorConfig, 
         raw = raw + std * noise
     raw = np.clip(raw, 0, 1)
     if cfg.bayer:  # RGGB at the top left is OpenCV's "BG" pattern (named after the second row's second and third pixels)
-        rgb = cv2.cvtColor(np.round(raw * 65535).astype(np.uint16), cv2.COLOR_BayerBG2RGB).astype(np.float32) / 65535
+        rgb = cv2.cvtColor(np.round(raw * 65535).astype(np.uint16), cv2.COLOR_BayerBG2RGB_EA).astype(np.float32) / 65535
     else:
         rgb = raw
-    return np.clip(np.round(255 * response(rgb, cfg.gamma)), 0, 255).astype(np.uint8)
+    out = response(rgb, cfg.gamma).astype(np.float32)
+    if cfg.sharpen > 0:  # the image processor's edge enhancement (unsharp mask on the output image)
+        out = out + cfg.sharpen * (out - cv2.GaussianBlur(out, (0, 0), cfg.sharpen_px, borderType=cv2.BORDER_REFLECT))
+    return np.clip(np.round(255 * out), 0, 255).astype(np.uint8)

@@ -318,7 +318,7 @@ def _frame_images_realistic(world: World, i: int) -> FrameImages:
     cfg, s = world.cfg, world.cfg.sensor
     t = float(world.times[i] - world.times[0])
     col = expose_colour(
-        world.renderer, world.path, lambda tt: dynamic_geometry(world, tt), world.intr, t,
+        world.renderer, world.path.batch, lambda tt: dynamic_geometry(world, tt), world.intr, t,
         s.exposure_ms / 1000.0, s.readout_ms / 1000.0, s.gamma, s.blur_step_px, s.max_subframes,
     )  # fmt: skip
     rng = np.random.default_rng([cfg.seed, _RNG_SENSOR, i])
@@ -359,13 +359,59 @@ def _ts(t: float) -> str:
     return f"{t:.6f}"
 
 
-def write_sequence(cfg: SyntheticPreset, out: Path, progress: bool = True, timings: dict | None = None) -> dict:
+def _frame_stats(f: FrameImages) -> dict:
+    """What the manifest keeps of one frame: sub-frames and coverages."""
+    st = {name: round(float((f.kind == k).mean()), 5) for k, name in KIND_NAMES.items() if k > 0}
+    st["dynamic"] = round(float((f.dynamic > 0).mean()), 5)
+    st["valid_depth"] = round(float((f.depth > 0).mean()), 5)
+    st["subframes"] = f.subframes
+    return st
+
+
+def render_frames(cfg: SyntheticPreset, out: Path, indices, world: World | None = None, on_frame=None) -> dict[int, dict]:
+    """Render frames ``indices`` of ``cfg`` and write their four PNGs into ``out``; -> ``{i: frame stats}``.
+
+    Builds the world when ``world`` is None (a worker process). ``on_frame()`` is called after each frame.
+    """
+    world = build_world(cfg) if world is None else world
+    stats = {}
+    # PNG encoding and writing run in one background thread (OpenCV releases the GIL), overlapping the next render
+    with ThreadPoolExecutor(1) as writer:
+        pending = []
+        for i in indices:
+            f = frame_images(world, i)
+            ts, tsd = _ts(world.times[i]), _ts(world.depth_times[i])
+            for sub, img, stamp in (("rgb", f.rgb, ts), ("depth", f.depth, tsd), ("dynamic_mask", f.dynamic, ts), ("semantic_mask", f.semantic, ts)):
+                pending.append(writer.submit(_png, out / sub / f"{stamp}.png", img))
+            stats[i] = _frame_stats(f)
+            while len(pending) > 16:  # bound the queue (memory); re-raises a writer error
+                pending.pop(0).result()
+            if on_frame is not None:
+                on_frame()
+        for fut in pending:
+            fut.result()
+    return stats
+
+
+def default_workers() -> int:
+    """Frame-rendering processes when none is asked for: 2 where the machine has 2 or more cores, else 1."""
+    return 2 if (os.cpu_count() or 1) >= 2 else 1
+
+
+MIN_FRAMES_PER_WORKER = 12  # shorter sequences render in one process (a worker's start-up costs a few seconds)
+
+
+def write_sequence(cfg: SyntheticPreset, out: Path, progress: bool = True, timings: dict | None = None, workers: int = 0) -> dict:
     """Render ``cfg`` into the (existing, empty) folder ``out``; returns the manifest.
 
-    ``timings`` (optional dict) receives wall and CPU seconds of the setup (world + static cloud and
-    mesh) and of the frames (render, sensor model, PNG writing); they are never written to disk.
+    ``workers`` processes render interleaved frames (0 = :func:`default_workers`); every frame draws from
+    its own random streams, so the files are the same for any count. ``timings`` (optional dict) receives
+    wall and CPU seconds (worker processes included) of the setup (world + static cloud and mesh) and of
+    the frames (render, sensor model, PNG writing); they are never written to disk.
     """
     import time
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
 
     from tqdm import tqdm
 
@@ -375,38 +421,44 @@ def write_sequence(cfg: SyntheticPreset, out: Path, progress: bool = True, timin
         (out / sub).mkdir(parents=True, exist_ok=True)
     n_points = write_static_geometry(world, out)
     wall1, cpu1 = time.perf_counter(), time.process_time()
+    children0 = os.times()
+    n = cfg.num_frames
+    workers = min(workers or default_workers(), max(n // MIN_FRAMES_PER_WORKER, 1))
+    bar = tqdm(total=n, desc=f"synthetic {cfg.name}", unit="frame", disable=not progress)
+    if workers <= 1:
+        stats = render_frames(cfg, out, range(n), world, on_frame=lambda: bar.update(1))
+    else:
+        stats = {}
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+            futs = [pool.submit(render_frames, cfg, out, range(k, n, workers)) for k in range(workers)]
+            while not all(f.done() for f in futs):
+                time.sleep(0.5)
+                bar.update(sum(1 for _ in (out / "rgb").glob("*.png")) - bar.n)
+            for f in futs:
+                stats.update(f.result())
+        bar.update(n - bar.n)
+    bar.close()
+    children1 = os.times()
     rgb_lines = ["# color images", "# synthetic dgslam sequence", "# timestamp filename"]
     depth_lines = ["# depth maps", "# synthetic dgslam sequence", "# timestamp filename"]
     gt_lines = ["# ground truth trajectory (camera-to-world)", "# synthetic dgslam sequence", "# timestamp tx ty tz qx qy qz qw"]
     quats = rotmat_to_quat(torch.from_numpy(world.poses[:, :3, :3])).numpy()
-    coverage = {name: [] for k, name in KIND_NAMES.items() if k > 0}
-    coverage["dynamic"] = []
-    coverage["valid_depth"] = []
-    subframes = []
-    # PNG encoding and writing run in one background thread (OpenCV releases the GIL), overlapping the next render
-    with ThreadPoolExecutor(1) as writer:
-        pending = []
-        for i in tqdm(range(cfg.num_frames), desc=f"synthetic {cfg.name}", unit="frame", disable=not progress):
-            f = frame_images(world, i)
-            ts, tsd = _ts(world.times[i]), _ts(world.depth_times[i])
-            for sub, img, stamp in (("rgb", f.rgb, ts), ("depth", f.depth, tsd), ("dynamic_mask", f.dynamic, ts), ("semantic_mask", f.semantic, ts)):
-                pending.append(writer.submit(_png, out / sub / f"{stamp}.png", img))
-            rgb_lines.append(f"{ts} rgb/{ts}.png")
-            depth_lines.append(f"{tsd} depth/{tsd}.png")
-            subframes.append(f.subframes)
-            t, q = world.poses[i, :3, 3], quats[i]
-            gt_lines.append(ts + " " + " ".join(f"{x:.9f}" for x in (*t, *q)))
-            for k, name in KIND_NAMES.items():
-                if k > 0:
-                    coverage[name].append(round(float((f.kind == k).mean()), 5))
-            coverage["dynamic"].append(round(float((f.dynamic > 0).mean()), 5))
-            coverage["valid_depth"].append(round(float((f.depth > 0).mean()), 5))
-            while len(pending) > 16:  # bound the queue (memory); re-raises a writer error
-                pending.pop(0).result()
-        for fut in pending:
-            fut.result()
+    coverage = {name: [stats[i][name] for i in range(n)] for k, name in KIND_NAMES.items() if k > 0}
+    coverage["dynamic"] = [stats[i]["dynamic"] for i in range(n)]
+    coverage["valid_depth"] = [stats[i]["valid_depth"] for i in range(n)]
+    subframes = [stats[i]["subframes"] for i in range(n)]
+    for i in range(n):
+        ts, tsd = _ts(world.times[i]), _ts(world.depth_times[i])
+        rgb_lines.append(f"{ts} rgb/{ts}.png")
+        depth_lines.append(f"{tsd} depth/{tsd}.png")
+        t, q = world.poses[i, :3, 3], quats[i]
+        gt_lines.append(ts + " " + " ".join(f"{x:.9f}" for x in (*t, *q)))
     if timings is not None:
-        timings.update(setup_wall=wall1 - wall0, setup_cpu=cpu1 - cpu0, frames_wall=time.perf_counter() - wall1, frames_cpu=time.process_time() - cpu1)
+        child_cpu = (children1.children_user + children1.children_system) - (children0.children_user + children0.children_system)
+        timings.update(
+            setup_wall=wall1 - wall0, setup_cpu=cpu1 - cpu0, frames_wall=time.perf_counter() - wall1,
+            frames_cpu=time.process_time() - cpu1 + child_cpu, workers=workers,
+        )  # fmt: skip
     write_text_atomic(out / "rgb.txt", "\n".join(rgb_lines) + "\n")
     write_text_atomic(out / "depth.txt", "\n".join(depth_lines) + "\n")
     write_text_atomic(out / "groundtruth.txt", "\n".join(gt_lines) + "\n")
@@ -439,7 +491,7 @@ def write_sequence(cfg: SyntheticPreset, out: Path, progress: bool = True, timin
     return manifest
 
 
-def generate_sequence(cfg: SyntheticPreset, out_dir: str | os.PathLike, overwrite: bool = False, progress: bool = True) -> Path:
+def generate_sequence(cfg: SyntheticPreset, out_dir: str | os.PathLike, overwrite: bool = False, progress: bool = True, workers: int = 0) -> Path:
     """Render into a temporary sibling folder, then rename it to ``out_dir`` (so a crash leaves no half sequence).
 
     Raises:
@@ -451,7 +503,7 @@ def generate_sequence(cfg: SyntheticPreset, out_dir: str | os.PathLike, overwrit
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp-"))
     try:
-        write_sequence(cfg, tmp, progress)
+        write_sequence(cfg, tmp, progress, workers=workers)
         if out.exists():
             shutil.rmtree(out)
         os.replace(tmp, out)

@@ -65,6 +65,33 @@ def chair_mesh(ch: Chair) -> list[Mesh]:
     return [_place(p, ch.x, ch.y, ch.yaw) for p in parts]
 
 
+def _clutter(count: int, tables: list[tuple], mats: MaterialTable, seed: int) -> list[tuple[Mesh, int, str]]:
+    """``count`` papers, books and small boxes on the table tops ``(x, y, size_x, size_y, height)``.
+
+    Drawn from their own random stream (``[seed, 13]``, so the rest of the room's colours do not change with
+    ``count``); materials are hard-edged two-colour patterns, light on dark or dark on light.
+    """
+    cm = mats.fork(np.random.default_rng([seed, 13]))
+    rng = cm.rng
+    out = []
+    for k in range(count):
+        x0, y0, tx, ty, h = tables[k % len(tables)]
+        if rng.random() < 0.6:  # a sheet of paper with dark print
+            sx_, sy_, sz = rng.uniform(0.15, 0.3), rng.uniform(0.1, 0.21), rng.uniform(0.002, 0.006)
+            mat = cm.add(rng.uniform(0.8, 0.95, 3), rng.uniform(0.05, 0.2, 3), contrast=0.2, freq=3.0, pattern=PATTERN_POSTER, jitter=0.0)
+            name = "paper"
+        else:  # a book or a small box
+            sx_, sy_, sz = rng.uniform(0.08, 0.25), rng.uniform(0.06, 0.2), rng.uniform(0.02, 0.12)
+            mat = cm.add(cm.random_color(0.05, 0.95), cm.random_color(0.05, 0.95), contrast=0.5, freq=2.0, pattern=PATTERN_POSTER, jitter=0.0)
+            name = "desk_item"
+        x = x0 + rng.uniform(-0.5, 0.5) * (tx - sx_)
+        y = y0 + rng.uniform(-0.5, 0.5) * (ty - sy_)
+        z0 = h + 0.0005 * (k + 1)  # stacked papers do not share a plane
+        m = box([-sx_ / 2, -sy_ / 2, z0], [sx_ / 2, sy_ / 2, z0 + sz], bottom=False)
+        out.append((_place(m, x, y, rng.uniform(-0.6, 0.6)), mat, name))
+    return out
+
+
 def build_room(cfg: RoomConfig, chairs: list[Chair], mats: MaterialTable) -> StaticScene:
     """Build the room of ``cfg`` with the given chairs; materials are added to ``mats``."""
     X, Y, Z = cfg.size
@@ -143,6 +170,9 @@ def build_room(cfg: RoomConfig, chairs: list[Chair], mats: MaterialTable) -> Sta
         for p in chair_mesh(ch):
             add(p, chair_mat, "chair")
 
+    if cfg.furniture and cfg.clutter > 0:
+        for m, mat, name in _clutter(cfg.clutter, [(1.4 * sx, 3.9 * sy, 1.4, 0.8, 0.75), (4.9 * sx, 4.1 * sy, 1.2, 0.7, 0.72)], mats, cfg.scene_seed):
+            add(m, mat, name)
     mesh, part = concat([m for m, _, _ in items])
     material = np.array([mat for _, mat, _ in items], np.int64)[part]
     names = [n for _, _, n in items]

@@ -200,7 +200,7 @@ def expose_colour(
     windows: list[tuple[int, tuple[int, int, int, int]]] = []
     quantum = math.inf
     span = exposure if exposure > 0 else readout
-    ga, gb = (geometry_at(t - span / 2), geometry_at(t + span / 2)) if span > 0 else (None, None)
+    ga, gb = (geometry_at(t - span / 2), geometry_at(t + span / 2)) if span > 0 else (geometry_at(t),) * 2
     if ga is not None and gb is not None and len(ga.mesh.vertices) and len(ga.mesh.vertices) == len(gb.mesh.vertices):
         owner = np.zeros(len(ga.mesh.vertices), np.int64)
         owner[ga.mesh.triangles.reshape(-1)] = np.repeat(ga.instance, 3)

@@ -110,6 +110,41 @@ class CameraPath:
             poses[i, :3, 3] = pos[i]
         return poses
 
+    def batch(self, t) -> np.ndarray:
+        """The poses of :meth:`__call__` computed for all times at once (agree to ~1e-15; for the many row and
+        sub-frame instants of a rolling-shutter frame, where the per-time loop would dominate)."""
+        t = np.atleast_1d(np.asarray(t, float))
+        pos = self.center + self.pos_path(t)
+        ang = np.deg2rad(self.rot_path(t))
+        R0 = look_rotation_batch(pos, self.look_at) if self.cfg.follow_look_at else np.broadcast_to(self.R_fixed, (len(t), 3, 3))
+        R = R0 @ rot_axis_batch(1, ang[:, 0]) @ rot_axis_batch(0, ang[:, 1]) @ rot_axis_batch(2, ang[:, 2])
+        poses = np.tile(np.eye(4), (len(t), 1, 1))
+        poses[:, :3, :3] = R
+        poses[:, :3, 3] = pos
+        return poses
+
+
+def rot_axis_batch(axis: int, angle: np.ndarray) -> np.ndarray:
+    """Rotations ``[N, 3, 3]`` by ``angle [N]`` radians about coordinate axis 0/1/2 (as :func:`rot_axis`)."""
+    c, s = np.cos(angle), np.sin(angle)
+    R = np.tile(np.eye(3), (len(angle), 1, 1))
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    R[:, i, i], R[:, i, j], R[:, j, i], R[:, j, j] = c, -s, s, c
+    return R
+
+
+def look_rotation_batch(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """Camera-to-world rotations ``[N, 3, 3]`` of cameras at ``eye [N, 3]`` looking at ``target [3]`` (as :func:`look_rotation`)."""
+    f = np.asarray(target, float)[None] - eye
+    f = f / np.linalg.norm(f, axis=1, keepdims=True)
+    r = np.cross(f, np.asarray(up, float)[None])
+    flat = np.linalg.norm(r, axis=1) < 1e-6
+    if flat.any():
+        r[flat] = np.cross(f[flat], np.array([0.0, 1.0, 0.0])[None])
+    r = r / np.linalg.norm(r, axis=1, keepdims=True)
+    d = np.cross(f, r)
+    return np.stack([r, d, f], 2)
+
 
 def camera_trajectory(cfg: CameraPathConfig, times: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Camera-to-world poses ``[N, 4, 4]`` at ``times [N]`` seconds for the hand-held path ``cfg``."""
