@@ -22,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import dgslam  # noqa: E402,F401  (first: it sets OMP_WAIT_POLICY before torch's OpenMP loads)
 import cv2  # noqa: E402
+import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
@@ -46,6 +47,7 @@ def main() -> int:
     ap.add_argument("--no-undistort", action="store_true", help="do not undistort fr1/fr2 frames for the flow statistics")
     ap.add_argument("--device", default="cpu", help="torch device of the flow operator (cpu|cuda|auto)")
     ap.add_argument("--threads", type=int, default=1, help="torch and OpenCV CPU threads (default 1)")
+    ap.add_argument("--sheet", type=Path, default=None, metavar="IMG", help="also write a picture: three frames (colour, depth) of every folder, one row each")
     args = ap.parse_args()
     folders = [(p, "real") for p in args.real] + [(p, "synthetic") for p in args.synthetic]
     if not folders:
@@ -83,6 +85,12 @@ def main() -> int:
     if args.json:
         write_json_atomic(args.json, json_safe(rows))
         print(f"\nwrote {args.json}")
+    if args.sheet:
+        from dgslam.utils.io import write_image_atomic
+
+        sheet = np.concatenate([realism.sheet_row(p, kind, args.frames) for p, kind in folders], 0)
+        write_image_atomic(args.sheet, sheet)
+        print(f"wrote {args.sheet}")
     return 0
 
 

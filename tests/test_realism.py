@@ -198,9 +198,12 @@ def test_cli_writes_the_contract_rows(tmp_path):
     folder = make_folder(tmp_path / "tiny_seq")
     out = tmp_path / "report.json"
     cmd = [sys.executable, str(REPO / "scripts" / "realism_report.py"), "--synthetic", str(folder), "--real", str(folder),
-           "--frames", "4", "--pairs", "2", "--resize", str(W), str(H), "--json", str(out)]  # fmt: skip
+           "--frames", "4", "--pairs", "2", "--resize", str(W), str(H), "--json", str(out), "--sheet", str(tmp_path / "sheet.png")]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
+    sheet = cv2.imread(str(tmp_path / "sheet.png"))
+    th = int(round(320 * H / W))
+    assert sheet.shape == (2 * th, 6 * 320, 3) and sheet.std() > 1  # two folders, three frames of colour + depth each
     assert "| tiny_seq | synthetic |" in res.stdout and "| tiny_seq | real |" in res.stdout
     rows = json.loads(out.read_text())
     assert [r["kind"] for r in rows] == ["real", "synthetic"]

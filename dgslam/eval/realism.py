@@ -314,3 +314,25 @@ def format_markdown(rows: list[dict[str, Any]]) -> str:
                  f(r["brightness_change"], 2), f(r["speed_mps"], 3), f(r["turn_dps"], 1)]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def sheet_row(path: Union[str, Path], kind: str, frames: int = 0, tiles: int = 3, tile_width: int = 320) -> np.ndarray:
+    """One row of a side-by-side picture: ``tiles`` frames spread over the folder's first ``frames`` (0 = all),
+    each as colour then colour-mapped depth (black = no reading) -> RGB ``[h, 2 * tiles * tile_width, 3]`` uint8."""
+    from dgslam.data.synthetic.contact_sheet import depth_colormap, label_tile
+
+    path = Path(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DatasetWarning)
+        seq = TUMSequence(path, end=frames if frames > 0 else -1)
+    out = []
+    for k in range(tiles):
+        i = int(round((k + 0.5) / tiles * (len(seq) - 1)))
+        f = seq[i]
+        rgb = np.clip(np.round(f.rgb * 255), 0, 255).astype(np.uint8)
+        depth = depth_colormap(np.round(f.depth * 5000).astype(np.uint16), 5000.0, max_depth=5.0)
+        th = int(round(tile_width * rgb.shape[0] / rgb.shape[1]))
+        for img, text in ((rgb, f"{path.name} ({kind}) #{i}"), (depth, "depth")):
+            out.append(cv2.resize(label_tile(img, text), (tile_width, th), interpolation=cv2.INTER_AREA))
+    return np.concatenate(out, 1)
+

@@ -18,7 +18,8 @@ def depth_colormap(depth: np.ndarray, depth_scale: float, max_depth: float = 6.0
     return img
 
 
-def _label(img: np.ndarray, text: str) -> np.ndarray:
+def label_tile(img: np.ndarray, text: str) -> np.ndarray:
+    """``img`` with ``text`` written in its top-left corner (white on a black outline)."""
     img = img.copy()
     cv2.putText(img, text, (5, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3, cv2.LINE_AA)
     cv2.putText(img, text, (5, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
@@ -42,10 +43,10 @@ def contact_sheet(presets: list[str], frames_per_preset: int = 2, tile_width: in
         th = int(round(tile_width * f.rgb.shape[0] / f.rgb.shape[1]))
         dyn_frac = (f.dynamic > 0).mean()
         tiles = [
-            _label(f.rgb, f"{w.cfg.name} #{i}"),
-            _label(depth_colormap(f.depth, w.cfg.sensor.depth_scale), "depth"),
-            _label(np.repeat(f.dynamic[..., None], 3, 2), f"dynamic {dyn_frac:.0%}"),
-            _label(np.repeat(f.semantic[..., None], 3, 2), "semantic prior"),
+            label_tile(f.rgb, f"{w.cfg.name} #{i}"),
+            label_tile(depth_colormap(f.depth, w.cfg.sensor.depth_scale), "depth"),
+            label_tile(np.repeat(f.dynamic[..., None], 3, 2), f"dynamic {dyn_frac:.0%}"),
+            label_tile(np.repeat(f.semantic[..., None], 3, 2), "semantic prior"),
         ]
         tiles = [cv2.resize(t, (tile_width, th), interpolation=cv2.INTER_AREA) for t in tiles]
         rows.append(np.concatenate(tiles, 1))
