@@ -16,13 +16,7 @@ from dgslam.frontend.network.corr import correlation_volume, corr_lookup_referen
 from dgslam.frontend.update import UpdateOperator, make_update_operator
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """These tests are tiny: one thread avoids oversubscription on the shared 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def assert_near(a, b, atol=1e-5, rtol=1e-5):

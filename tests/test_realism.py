@@ -36,12 +36,7 @@ HOLE_COLS = [0, 8, 0, 16, 4, 0]  # columns of frame k set to no depth
 STEP_1M, STEP_2M = 15, 50  # depth PNG units (0.2 mm) between distinct values near 1 m and 2 m
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def rot_y(deg: float) -> np.ndarray:
