@@ -253,7 +253,9 @@ class Renderer:
 
         def take_nearer(pix, td, dp, uv, dn, dynamic):
             """Let the moving parts' hits ``td`` at pixels ``pix`` replace the static ones they are in front of."""
-            near_sub = np.isfinite(td) & (~valid[pix] | (td < np.where(valid[pix], t[pix], np.inf)))
+            hit = np.flatnonzero(np.isfinite(td))  # most rays miss the moving parts: compare only the hits
+            pix, td, dp, uv, dn = pix[hit], td[hit], dp[hit], uv[hit], dn[hit]
+            near_sub = ~valid[pix] | (td < np.where(valid[pix], t[pix], np.inf))
             if not near_sub.any():
                 return
             near = pix[near_sub]
@@ -273,11 +275,12 @@ class Renderer:
 
         if scenes is not None:
             c0, c1 = (0, W) if columns is None else (max(columns[0] - ou, 0), min(columns[1] - ou, W))
-            groups = [(b.key, np.arange(b.r0 - ov, b.r1 - ov)) for b in bands if b.key >= 0 and c1 > c0]
-            if groups:
-                pix = np.concatenate([(r[:, None] * W + np.arange(c0, c1)[None]).reshape(-1) for _, r in groups])
-                key = np.concatenate([np.full(len(r) * (c1 - c0), k, np.int64) for k, r in groups])
-                dh = scenes.cast(flat[pix], key)
+            groups = [b for b in bands if b.key >= 0 and c1 > c0]
+            if groups:  # the bands' rows within columns [c0, c1), row-major (bands cover the rows in order)
+                r0, r1 = groups[0].r0 - ov, groups[-1].r1 - ov
+                pix = (np.arange(r0, r1)[:, None] * W + np.arange(c0, c1)[None]).reshape(-1)
+                key = np.repeat(np.concatenate([np.full(b.r1 - b.r0, b.key, np.int64) for b in groups]), c1 - c0)
+                dh = scenes.cast(rays[r0:r1, c0:c1].reshape(-1, 6), key)
                 take_nearer(pix, dh["t"], dh["prim"], dh["uv"], dh["normal"], scenes.merged)
             bands = []
         for band in bands:
