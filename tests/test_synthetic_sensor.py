@@ -394,3 +394,24 @@ def test_worker_processes_write_the_same_files(tmp_path):
         assert t["workers"] == workers
         hashes.append({str(p.relative_to(out)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(out.rglob("*")) if p.is_file()})
     assert hashes[0] == hashes[1] and len(hashes[0]) == 4 * 24 + 6
+
+
+def test_room_clutter_lies_on_the_tables_and_texture_contrast_flattens_the_room():
+    base = build_world(load_preset("rpy_fast", ["sensor.profile=ideal", "sensor.width=64", "sensor.height=48", "room.clutter=0"]))
+    cl = build_world(load_preset("rpy_fast", ["sensor.profile=ideal", "sensor.width=64", "sensor.height=48", "room.clutter=12"]))
+    names = np.array(cl.static.names)[cl.static.obj]
+    items = np.isin(names, ["paper", "desk_item"])
+    assert items.any() and not np.isin(np.array(base.static.names)[base.static.obj], ["paper", "desk_item"]).any()
+    v = cl.static.mesh.vertices[cl.static.mesh.triangles[items].reshape(-1)]
+    assert v[:, 2].min() > 0.72 - 1e-6 and v[:, 2].max() < 0.75 + 0.13  # on a table top (0.72 / 0.75 m), at most 12 cm tall
+    # the rest of the room keeps its materials
+    nm = len(base.renderer.materials.base)
+    assert np.array_equal(base.renderer.materials.base, cl.renderer.materials.base[:nm])  # clutter materials come after
+    assert cl.static.names[: len(base.static.names)] == base.static.names
+    # texture_contrast 0: every room surface is one flat colour (its base), the actors keep theirs
+    flat = build_world(load_preset("walking_xyz", ["sensor.profile=ideal", "sensor.width=64", "sensor.height=48", "room.texture_contrast=0"]))
+    m = flat.renderer.materials
+    ids = np.unique(flat.static.material)
+    assert np.all(m.contrast[ids] == 0) and np.allclose(m.second[ids], m.base[ids])
+    others = np.setdiff1d(np.arange(len(m.base)), ids)
+    assert len(others) and np.any(m.contrast[others] > 0)
