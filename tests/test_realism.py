@@ -8,7 +8,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-import torch
 
 from dgslam.data.tum_format import read_tum_poses
 from dgslam.eval.realism import (
