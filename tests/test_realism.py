@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from dgslam.data.tum_format import read_tum_poses
+from dgslam.eval.rpe import rotation_angle_deg
 from dgslam.eval.realism import (
     ROW_KEYS,
     RealismOptions,
@@ -19,7 +20,6 @@ from dgslam.eval.realism import (
     mean_abs_change,
     measure_sequence,
     motion_rates,
-    rotation_angle,
     smallest_step_mm,
 )
 
@@ -155,9 +155,9 @@ def test_motion_rates_constant_speed_and_rate_with_a_gap():
     assert all(math.isnan(v) for v in motion_rates(times[:1], poses[:1], valid[:1]))
 
 
-def test_rotation_angle_small_and_large():
+def test_rotation_angle_small_and_large():  # the angle motion_rates sums (the evaluator's)
     R = np.stack([rot_y(math.degrees(1e-7)), rot_y(90.0), rot_y(179.0)])
-    np.testing.assert_allclose(rotation_angle(R), [1e-7, math.pi / 2, math.radians(179.0)], rtol=1e-7)
+    np.testing.assert_allclose(np.radians(rotation_angle_deg(R)), [1e-7, math.pi / 2, math.radians(179.0)], rtol=1e-7)
 
 
 def test_measure_sequence_on_a_hand_built_folder(tmp_path):
@@ -225,6 +225,6 @@ def test_real_fr1_kinect_statistics():
     m = (times >= ts[0]) & (times <= ts[-1])
     P, span = poses[m], times[m][-1] - times[m][0]
     speed = np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1).sum() / span
-    turn = np.degrees(rotation_angle(np.swapaxes(P[:-1, :3, :3], 1, 2) @ P[1:, :3, :3])).sum() / span
+    turn = rotation_angle_deg(np.swapaxes(P[:-1, :3, :3], 1, 2) @ P[1:, :3, :3]).sum() / span
     assert row["speed_mps"] == pytest.approx(speed, rel=0.1)
     assert row["turn_dps"] == pytest.approx(turn, rel=0.1)

@@ -58,6 +58,7 @@ import torch
 
 from dgslam.data.sequence import DatasetWarning, Sequence
 from dgslam.data.tum import MANIFEST, TUMSequence
+from dgslam.eval.rpe import rotation_angle_deg
 from dgslam.frontend.config import FrontendConfig
 from dgslam.frontend.flow_eval import FlowAccuracy, evaluate_pairs, spread_pairs
 from dgslam.frontend.update import make_update_operator
@@ -133,13 +134,6 @@ def mean_abs_change(x: np.ndarray) -> float:
     return float(np.abs(np.diff(x)).mean()) if len(x) >= 2 else float("nan")
 
 
-def rotation_angle(R: np.ndarray) -> np.ndarray:
-    """Angles (radians) of rotations ``R [N, 3, 3]``, as atan2(|axis sin|, cos) (accurate near 0 and pi)."""
-    s = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], -1)
-    c = 0.5 * (np.trace(R, axis1=1, axis2=2) - 1.0)
-    return np.arctan2(np.linalg.norm(s, axis=-1), c)
-
-
 def motion_rates(times: np.ndarray, poses_c2w: np.ndarray, valid: np.ndarray) -> tuple[float, float]:
     """Mean camera speed (m/s) and rotation rate (deg/s) between consecutive frames.
 
@@ -156,7 +150,7 @@ def motion_rates(times: np.ndarray, poses_c2w: np.ndarray, valid: np.ndarray) ->
     P0, P1 = P[:-1][ok], P[1:][ok]
     dist = np.linalg.norm(P1[:, :3, 3] - P0[:, :3, 3], axis=-1)
     R01 = np.swapaxes(P0[:, :3, :3], 1, 2) @ P1[:, :3, :3]
-    return float(dist.sum() / dt.sum()), float(np.degrees(rotation_angle(R01)).sum() / dt.sum())
+    return float(dist.sum() / dt.sum()), float(rotation_angle_deg(R01).sum() / dt.sum())
 
 
 @dataclass

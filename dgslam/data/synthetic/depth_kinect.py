@@ -23,7 +23,7 @@ from scipy.special import ndtr
 
 from dgslam.data.synthetic.config import SensorConfig
 from dgslam.data.synthetic.render import RenderOutput
-from dgslam.data.synthetic.sensor import depth_edges, depth_sigma
+from dgslam.data.synthetic.sensor import depth_edges, depth_sigma, edge_dropout
 
 
 def disparity_quantize(z: np.ndarray, cfg: SensorConfig) -> np.ndarray:
@@ -127,12 +127,6 @@ def measure_depth_realistic(
     if cfg.projector_shadow:
         valid &= ~projector_shadow(z, fx, cfg.disparity_baseline)
     if cfg.noise:
-        band = edges
-        if cfg.edge_dropout_width > 0:
-            kk = 2 * cfg.edge_dropout_width + 1
-            band = cv2.dilate(edges.astype(np.uint8), np.ones((kk, kk), np.uint8)).astype(bool)
-        drop = np.where(band, drop_u < cfg.edge_dropout_prob, drop_u < cfg.random_dropout_prob)
-        drop |= field < hole_probability(r, cfg, ir_reflectance, glossy)
-        valid &= ~drop
+        valid &= ~(edge_dropout(edges, cfg, drop_u) | (field < hole_probability(r, cfg, ir_reflectance, glossy)))
     q = np.round(zm * cfg.depth_scale)
     return np.where(valid, np.clip(q, 0, 65535), 0).astype(np.uint16)

@@ -12,7 +12,7 @@ import numpy as np
 import open3d as o3d
 
 from dgslam.data.synthetic.actors import KIND_STATIC, Part
-from dgslam.data.synthetic.mesh import Mesh
+from dgslam.data.synthetic.mesh import Mesh, concat
 from dgslam.data.synthetic.scene import StaticScene
 from dgslam.data.synthetic.texture import Materials, SolidTexture
 from dgslam.geometry.camera import Intrinsics
@@ -114,24 +114,17 @@ class DynamicScenes:
         side = int(np.ceil(n ** (1 / 3)))
         cells = np.stack(np.meshgrid(np.arange(side), np.arange(side), np.arange(side), indexing="ij"), -1).reshape(-1, 3)[:n]
         self.offset = (cells - (side - 1) / 2) * COPY_SPACING  # centred, so coordinates stay small (float32)
-        V, F, tex = [], [], []
-        self.tri_start = np.zeros(n + 1, np.int64)
-        off = 0
-        for k, g in enumerate(geometries):
-            V.append(g.mesh.vertices)
-            F.append(g.mesh.triangles + off)
-            tex.append(g.tex)
-            off += len(g.mesh.vertices)
-            self.tri_start[k + 1] = self.tri_start[k] + len(g.mesh.triangles)
+        mesh, _ = concat([g.mesh for g in geometries])
+        self.tri_start = np.concatenate([[0], np.cumsum([len(g.mesh.triangles) for g in geometries], dtype=np.int64)]).astype(np.int64)
         self._scene = None
-        if V and off:
+        if len(mesh.vertices):
             # all instants as one geometry (triangles index the concatenated vertices and texture coordinates)
             self.merged = DynamicGeometry(
-                Mesh(np.concatenate(V), np.concatenate(F)), np.concatenate(tex), np.concatenate([g.material for g in geometries]),
+                mesh, np.concatenate([g.tex for g in geometries]), np.concatenate([g.material for g in geometries]),
                 np.concatenate([g.kind for g in geometries]), np.concatenate([g.instance for g in geometries]),
             )  # fmt: skip
-            shift = np.repeat(self.offset, [len(v) for v in V], 0)
-            self._scene = _scene(Mesh(self.merged.mesh.vertices + shift, self.merged.mesh.triangles))
+            shift = np.repeat(self.offset[: len(geometries)], [len(g.mesh.vertices) for g in geometries], 0)
+            self._scene = _scene(Mesh(mesh.vertices + shift, mesh.triangles))
 
     def cast(self, rays: np.ndarray, key: np.ndarray) -> dict:
         """Rays ``[N, 6]`` meant for instants ``key [N]`` -> ``t`` (inf = miss), primitive ids of ``merged``, uvs, normals."""
@@ -166,16 +159,23 @@ def camera_rays(T_wc: np.ndarray, intr: Intrinsics, dirs: np.ndarray | None = No
     return rays
 
 
+def project(points: np.ndarray, T_wc: np.ndarray, intr: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """World points ``[N, 3]`` -> (pixel coords ``[N, 2]``, camera depth ``[N]``) in the camera ``T_wc``."""
+    pc = (points - T_wc[:3, 3]) @ T_wc[:3, :3]
+    z = pc[:, 2]
+    zs = np.where(np.abs(z) > 1e-9, z, 1e-9)
+    uv = np.stack([intr.fx * pc[:, 0] / zs + intr.cx, intr.fy * pc[:, 1] / zs + intr.cy], 1)
+    return uv, z
+
+
 def _screen_box(vertices: np.ndarray, T_wc: np.ndarray, intr: Intrinsics, margin: int = 2):
     """Pixel rectangle ``(u0, u1, v0, v1)`` (end exclusive) that holds the projection of ``vertices``; None if off screen."""
-    R, t = T_wc[:3, :3], T_wc[:3, 3]
-    pc = (vertices - t) @ R  # world -> camera
-    if (pc[:, 2] <= 1e-3).any():
-        if (pc[:, 2] > 1e-3).any():
+    uv, z = project(vertices, T_wc, intr)
+    if (z <= 1e-3).any():
+        if (z > 1e-3).any():
             return 0, intr.width, 0, intr.height  # straddles the camera plane: cast everything
         return None
-    u = intr.fx * pc[:, 0] / pc[:, 2] + intr.cx
-    v = intr.fy * pc[:, 1] / pc[:, 2] + intr.cy
+    u, v = uv[:, 0], uv[:, 1]
     u0, u1 = int(np.floor(u.min())) - margin, int(np.ceil(u.max())) + margin + 1
     v0, v1 = int(np.floor(v.min())) - margin, int(np.ceil(v.max())) + margin + 1
     u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, intr.width), min(v1, intr.height)

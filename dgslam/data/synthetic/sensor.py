@@ -26,6 +26,16 @@ def depth_edges(z: np.ndarray, threshold: float) -> np.ndarray:
     return e
 
 
+def edge_dropout(edges: np.ndarray, cfg: SensorConfig, drop_u: np.ndarray) -> np.ndarray:
+    """``[H, W]`` bool readings lost: inside the band of ``edge_dropout_width`` around ``edges`` with
+    ``edge_dropout_prob``, elsewhere with ``random_dropout_prob`` (``drop_u [H, W]`` uniform draws)."""
+    band = edges
+    if cfg.edge_dropout_width > 0:
+        k = 2 * cfg.edge_dropout_width + 1
+        band = cv2.dilate(edges.astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
+    return np.where(band, drop_u < cfg.edge_dropout_prob, drop_u < cfg.random_dropout_prob)
+
+
 def measure_depth(z: np.ndarray, cfg: SensorConfig, rng: np.random.Generator) -> np.ndarray:
     """True depth ``[H, W]`` metres (0 = no hit) -> 16-bit depth image (units of ``1 / depth_scale`` m, 0 = invalid)."""
     zm = z.astype(np.float64)
@@ -35,12 +45,7 @@ def measure_depth(z: np.ndarray, cfg: SensorConfig, rng: np.random.Generator) ->
         zm = zm + noise * depth_sigma(zm, cfg)
     valid = (z >= cfg.depth_min) & (z <= cfg.depth_max) & (zm > 0)
     if cfg.noise:
-        band = depth_edges(z, cfg.edge_threshold)
-        if cfg.edge_dropout_width > 0:
-            k = 2 * cfg.edge_dropout_width + 1
-            band = cv2.dilate(band.astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
-        drop = np.where(band, drop_u < cfg.edge_dropout_prob, drop_u < cfg.random_dropout_prob)
-        valid &= ~drop
+        valid &= ~edge_dropout(depth_edges(z, cfg.edge_threshold), cfg, drop_u)
     q = np.round(zm * cfg.depth_scale)
     q = np.where(valid, np.clip(q, 0, 65535), 0)
     return q.astype(np.uint16)

@@ -25,7 +25,7 @@ from typing import Callable
 
 import numpy as np
 
-from dgslam.data.synthetic.render import Band, DynamicGeometry, DynamicScenes, Renderer, RenderOutput
+from dgslam.data.synthetic.render import Band, DynamicGeometry, DynamicScenes, Renderer, RenderOutput, camera_rays, project
 from dgslam.geometry.camera import Intrinsics
 
 
@@ -42,15 +42,6 @@ def row_offsets(height: int, readout: float) -> np.ndarray:
 def subframe_offsets(count: int, exposure: float) -> np.ndarray:
     """``[S]`` seconds: the sub-frame instants relative to a row's exposure centre (midpoints of ``S`` slices)."""
     return exposure * ((np.arange(count) + 0.5) / count - 0.5)
-
-
-def project(points: np.ndarray, T_wc: np.ndarray, intr: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
-    """World points ``[N, 3]`` -> (pixel coords ``[N, 2]``, camera depth ``[N]``) in the camera ``T_wc``."""
-    pc = (points - T_wc[:3, 3]) @ T_wc[:3, :3]
-    z = pc[:, 2]
-    zs = np.where(np.abs(z) > 1e-9, z, 1e-9)
-    uv = np.stack([intr.fx * pc[:, 0] / zs + intr.cx, intr.fy * pc[:, 1] / zs + intr.cy], 1)
-    return uv, z
 
 
 def image_motion(
@@ -187,10 +178,10 @@ def expose_colour(
     H, W = intr.height, intr.width
     dirs = renderer.directions(intr)
     T_mid = path(np.array([t]))[0]
-    ref = renderer.render(T_mid, intr, None, shade=False)
-    # the static scene's motion over the exposure (a grid of reference pixels)
+    # the static scene's motion over the exposure: a grid of pixels, whose depth is cast from their rays alone
     gy, gx = np.mgrid[0 : H : max(H // 12, 1), 0 : W : max(W // 16, 1)]
-    z = ref.depth[gy, gx]
+    grid_rays = np.ascontiguousarray(camera_rays(T_mid, intr, dirs)[gy, gx])
+    z = renderer.render_rays(grid_rays, intr, [], shade=False).depth
     keep = z > 0
     pc = np.stack([(gx[keep] - intr.cx) / intr.fx * z[keep], (gy[keep] - intr.cy) / intr.fy * z[keep], z[keep]], 1)
     pw = pc @ T_mid[:3, :3].T + T_mid[:3, 3]
