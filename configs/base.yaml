@@ -8,7 +8,7 @@ data:  # dataset loading (dgslam.data)
   root: data  # folder all dataset paths are relative to
   sequence: ''  # sequence folder, relative to root (absolute paths are kept)
   camera: ''  # tum/synthetic: fr1|fr2|fr3 or "FX,FY,CX,CY[,W,H]" (pixels); "" = from manifest.json or the sequence name
-  undistort: false  # tum fr1/fr2: undistort colour (bilinear) and depth (nearest) with the camera's k1, k2, p1, p2, k3
+  undistort: true  # undistort colour (bilinear) and depth (nearest) with the camera's k1, k2, p1, p2, k3 where it has distortion (TUM fr1/fr2; fr3, BONN, synthetic have none: untouched); false = use the distorted frames as pinhole
   start: 0  # first frame index (after association)
   end: -1  # one past the last frame index; -1 = to the end
   stride: 1  # take every stride-th frame
@@ -131,8 +131,21 @@ tracking:  # fine Gaussian tracking (dgslam.tracking), paper 3.3
   outlier_depth_residual: 0.1  # metres; pixels whose rendered depth at the coarse pose differs from the sensor depth by more than this are left out of fine tracking (dynamic parts the motion mask missed, map holes); 0 = off
   depth_bias_correction: true  # subtract the map's rendered-minus-sensor depth bias, measured at the last mapped keyframe (FineTracker.measure_depth_bias), from the rendered depth; false = the paper's raw depth term
   explode_factor: 4.0  # loss above this multiple of the starting loss (or non-finite) -> stop, failure logged
+  solver: gauss_newton  # adam: the paper's first-order steps (iters, lr_*); gauss_newton: Levenberg-Marquardt on the same L1 cost with the analytic render Jacobian (dgslam.tracking.gauss_newton), one render per iteration
+  gn_iters: 10  # gauss_newton: iterations (each renders once; rejected steps raise the damping)
+  gn_damping: 0.001  # gauss_newton: starting Levenberg-Marquardt damping, relative to the diagonal
+  gn_min_step: 1.0e-05  # gauss_newton: stop once an accepted step moves every twist component less than this (m / rad)
+  gn_delta_color: 0.02  # gauss_newton: half-width of the quadratic core of the colour L1 (IRLS), intensity in [0, 1]
+  gn_delta_depth: 0.01  # gauss_newton: half-width of the quadratic core of the depth L1 (IRLS), metres
+  gn_alpha_min: 0.5  # gauss_newton: the Jacobian is used where the render's accumulated opacity (and its neighbours') exceeds this
+  gn_edge_ratio: 0.05  # gauss_newton: a rendered depth step between neighbours above this fraction of the depth is an occlusion edge (no Jacobian there)
+  exposure: true  # gauss_newton: estimate the frame's affine brightness exp(a) C + b against the map (auto-exposure); false = none
+  exposure_prior: 0.01  # gauss_newton: ridge weight pulling (a, b) towards their starting values (the last keyframe's)
+  write_back: init  # with the front end: init = the refined keyframe pose is the front end's new value, which its later BAs may move; pin = those BAs hold it fixed (the map's evidence wins), when the pixel evidence suffices (pin_min_reliable)
+  pin_min_reliable: 0.5  # write_back pin: a refined pose is pinned only when at least this fraction of the image was static and reliable (else it is written back as init)
 mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   iters: 40  # optimisation iterations per keyframe (paper: 40)
+  first_iters: 200  # optimisation iterations of the first keyframe (the initialisation: new Gaussians start at init_opacity and need more steps to become opaque, as MonoGS's and SplaTAM's longer initial mapping)
   frames_per_iter: 1  # window keyframes rendered per iteration (taken round-robin, the current keyframe first)
   window_overlap: 2  # earlier keyframes with the largest overlap added to the window (besides the current and last one)
   overlap_samples: 400  # pixels sampled (grid) to measure keyframe overlap
@@ -173,6 +186,13 @@ mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   recheck_window: 4  # the recheck projects them into this many most recent keyframes
   recheck_min_observations: 2  # fewer consistent observations than this -> removed
   recheck_depth_tolerance: 0.05  # metres; |point z - keyframe depth| below this is a consistent observation
+  exposure: true  # a per-keyframe affine brightness exp(a) C + b (auto-exposure), started from fine tracking's estimate and optimised with the map; the first keyframe's is fixed (the map's colour scale); false = none
+  lr_exposure: 0.01  # Adam step size of the keyframes' exposure (a, b)
+  defer_until_kept: true  # with the front end: map a keyframe once the front end has kept it (its redundancy check at the next keyframe; dropped ones are never mapped); false = map every admitted keyframe at once
+  trust: true  # per-pixel trust weights on the L1 terms (dgslam.mapping.trust): keyframe blur against the window, and a pixel's render residual against the same point's residuals in the other window keyframes
+  trust_sigma: 0.1  # trust: residual excess (intensity in [0, 1]) over the other views' median at which a pixel's weight halves (Cauchy)
+  trust_blur_power: 1.0  # trust: a keyframe's weight is min(1, sharpness / window median) to this power (0 = no blur weight)
+  trust_radius: 1  # trust: pixels; a distrusted pixel's neighbours within this radius take its weight (min filter; 0 = none)
 render:  # the rasterizer (dgslam.render)
   backend: auto  # auto: gsplat on CUDA, cpu kernel on CPU
   near: 0.01  # metres; Gaussians closer than this to the camera are culled

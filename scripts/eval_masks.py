@@ -126,7 +126,7 @@ def main() -> int:
 
     rows, samples, titles, prior_rows, failed = [], [], [], [], []
     for name, folder in sequences:
-        seq = TUMSequence(folder, end=args.max_frames if args.max_frames > 0 else -1)
+        seq = TUMSequence(folder, end=args.max_frames if args.max_frames > 0 else -1, undistort=True)  # fr1/fr2 only
         if seq.ground_truth is None:
             raise SystemExit(f"{folder}: no groundtruth.txt")
         provider = make_semantic_provider(cfg.masks.semantic, folder)

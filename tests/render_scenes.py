@@ -51,3 +51,28 @@ def random_scene(n: int, width: int, height: int, seed: int, dtype=torch.float64
     sh[:, 0, :] = (rnd(n, 3) - 0.5) / 0.28209479177387814
     bg = rnd(3)
     return dict(means=means, quats=quats, scales=torch.exp(log_s), opacities=op, sh=sh), cam, T_cw, bg
+
+
+def textured_wall_scene(seed: int = 0, texture_scale: float = 1.0, jitter: float = 0.01):
+    """A textured wall around z = 2 m plus a box in front, dense enough to be opaque.
+
+    ``texture_scale`` multiplies the texture's spatial frequencies; ``jitter``: metres of depth noise of the centres.
+    """
+    g = torch.Generator().manual_seed(seed)
+    ys, xs = torch.meshgrid(torch.linspace(-1.2, 1.2, 60), torch.linspace(-1.6, 1.6, 80), indexing="ij")
+    wall = torch.stack([xs.reshape(-1), ys.reshape(-1), torch.full((xs.numel(),), 2.0)], 1)
+    bx, by = torch.meshgrid(torch.linspace(-0.3, 0.3, 16), torch.linspace(-0.3, 0.3, 16), indexing="ij")
+    box = torch.stack([bx.reshape(-1) - 0.4, by.reshape(-1), torch.full((bx.numel(),), 1.4)], 1)
+    pts = torch.cat([wall, box])
+    # depth jitter (like back-projected sensor depth): on an exactly fronto-parallel plane of overlapping Gaussians a
+    # rotation reorders them en masse, which no gradient sees; jitter makes the order stable under small motions
+    pts[:, 2] += jitter * torch.randn(pts.shape[0], generator=g)
+    # smooth texture (wavelengths of 15-40 cm): a well-posed alignment problem at this resolution
+    ph = torch.rand(3, generator=g) * 6.28
+    k = texture_scale
+    rgb = torch.stack([0.5 + 0.4 * torch.sin(pts[:, 0] * 25 * k + ph[0]) * torch.cos(pts[:, 1] * 16 * k),
+                       0.5 + 0.4 * torch.sin(pts[:, 1] * 30 * k + ph[1]),
+                       0.5 + 0.4 * torch.cos((pts[:, 0] + pts[:, 1]) * 20 * k + ph[2])], 1)
+    from dgslam.gaussians.map import GaussianMap
+
+    return GaussianMap.from_points(pts, rgb, scale=0.035, opacity=0.95)

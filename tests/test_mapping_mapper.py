@@ -27,7 +27,7 @@ def _keyframe():
 
 
 def test_first_frame_initialisation_follows_the_paper():
-    cfg = MappingConfig(iters=0, prune_enabled=False, radius_min=0.2, radius_max=0.2)
+    cfg = MappingConfig(iters=0, first_iters=0, prune_enabled=False, radius_min=0.2, radius_max=0.2)
     m = Mapper(cfg, RenderConfig(), INTR, torch.device("cpu"))
     kf = _keyframe()
     stats = m.map_keyframe(kf)
@@ -53,7 +53,7 @@ def test_first_frame_initialisation_follows_the_paper():
 
 
 def test_gaussian_cap_binds_with_a_message(caplog):
-    cfg = MappingConfig(iters=0, prune_enabled=False, max_gaussians=50)
+    cfg = MappingConfig(iters=0, first_iters=0, prune_enabled=False, max_gaussians=50)
     m = Mapper(cfg, RenderConfig(), INTR, torch.device("cpu"))
     with caplog.at_level(logging.WARNING, logger="dgslam.mapping"):
         stats = m.map_keyframe(_keyframe())

@@ -13,27 +13,9 @@ from dgslam.render import render_from_config
 from dgslam.render.config import RenderConfig
 from dgslam.tracking.config import TrackingConfig
 from dgslam.tracking.fine import FineTracker
+from render_scenes import textured_wall_scene as _scene
 
 INTR = Intrinsics(60.0, 60.0, 31.5, 23.5, 64, 48)
-
-
-def _scene(seed: int = 0) -> GaussianMap:
-    """A textured wall around z = 2 m plus a box in front, dense enough to be opaque."""
-    g = torch.Generator().manual_seed(seed)
-    ys, xs = torch.meshgrid(torch.linspace(-1.2, 1.2, 60), torch.linspace(-1.6, 1.6, 80), indexing="ij")
-    wall = torch.stack([xs.reshape(-1), ys.reshape(-1), torch.full((xs.numel(),), 2.0)], 1)
-    bx, by = torch.meshgrid(torch.linspace(-0.3, 0.3, 16), torch.linspace(-0.3, 0.3, 16), indexing="ij")
-    box = torch.stack([bx.reshape(-1) - 0.4, by.reshape(-1), torch.full((bx.numel(),), 1.4)], 1)
-    pts = torch.cat([wall, box])
-    # depth jitter (like back-projected sensor depth): on an exactly fronto-parallel plane of overlapping Gaussians a
-    # rotation reorders them en masse, which no gradient sees; jitter makes the order stable under small motions
-    pts[:, 2] += 0.01 * torch.randn(pts.shape[0], generator=g)
-    # smooth texture (wavelengths of 15-40 cm): a well-posed alignment problem at this resolution
-    ph = torch.rand(3, generator=g) * 6.28
-    rgb = torch.stack([0.5 + 0.4 * torch.sin(pts[:, 0] * 25 + ph[0]) * torch.cos(pts[:, 1] * 16),
-                       0.5 + 0.4 * torch.sin(pts[:, 1] * 30 + ph[1]),
-                       0.5 + 0.4 * torch.cos((pts[:, 0] + pts[:, 1]) * 20 + ph[2])], 1)
-    return GaussianMap.from_points(pts, rgb, scale=0.035, opacity=0.95)
 
 
 def _observe(gmap, pose_c2w, rcfg):

@@ -6,6 +6,7 @@ data:
   resize: [320, 240]  # working resolution (see the note below)
   dataset: tum
   max_dt: 0.02  # colour/depth association as the benchmark's associate.py
+  undistort: true  # fr1/fr2 frames are distorted (fr1 k1 0.26): undistorted before use (the default; fr3 has no distortion)
 masks:
   semantic:
     provider: precomputed  # label maps in <sequence>/semantic_mask/ (see environment.md)

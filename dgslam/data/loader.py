@@ -37,7 +37,7 @@ def load_sequence(cfg: DataConfig) -> Sequence:
     if cfg.dataset == "tum":
         return TUMSequence(sequence_path(cfg), camera=cfg.camera or None, undistort=cfg.undistort, **tum_like, **common)
     if cfg.dataset == "bonn":
-        return BonnSequence(sequence_path(cfg), **tum_like, **common)
+        return BonnSequence(sequence_path(cfg), undistort=cfg.undistort, **tum_like, **common)
     if cfg.dataset == "scannet":
         return ScanNetSequence(sequence_path(cfg), fps=cfg.scannet_fps, **common)
     if cfg.dataset == "synthetic":
@@ -50,5 +50,5 @@ def load_sequence(cfg: DataConfig) -> Sequence:
             cache_dir=os.path.expanduser(cfg.cache_dir),
             overrides=list(cfg.synthetic_overrides),
         )
-        return TUMSequence(Path(folder), camera=cfg.camera or None, **tum_like, **common)
+        return TUMSequence(Path(folder), camera=cfg.camera or None, undistort=cfg.undistort, **tum_like, **common)
     raise DatasetError(f"data.dataset={cfg.dataset!r}: expected tum, bonn, scannet or synthetic")

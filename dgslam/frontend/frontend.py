@@ -110,6 +110,7 @@ class Frontend:
         self.frames: list[int] = []  # every tracked frame index, in order
         self.pose_now: dict[int, Tensor] = {}  # pose_cw of each frame when tracked
         self._global_ba_done = False
+        self.pinned: set[int] = set()  # keyframes whose poses the BAs hold fixed (pin_keyframe)
         self._prev_cw: list[Tensor] = []  # the last two tracked poses (motion model)
         self.timings: dict[str, float] = defaultdict(float)  # seconds: flow, ba, other
 
@@ -180,6 +181,12 @@ class Frontend:
     def set_keyframe_pose(self, frame_idx: int, pose_c2w: Tensor) -> None:
         """Overwrite a keyframe's pose (hybrid tracking writes its refined pose back)."""
         self._kf(frame_idx).pose_cw = se3.inverse(pose_c2w.to(F64).to(self.device))
+
+    def pin_keyframe(self, frame_idx: int, pinned: bool = True) -> None:
+        """Hold keyframe ``frame_idx``'s pose fixed in every later BA (the SLAM loop trusts a pose from elsewhere,
+        e.g. fine tracking against the map); ``pinned=False`` releases it."""
+        self._kf(frame_idx)
+        (self.pinned.add if pinned else self.pinned.discard)(frame_idx)
 
     def set_static_mask(self, frame_idx: int, mask: Tensor) -> None:
         """Set keyframe ``frame_idx``'s [H, W] static mask (1 static); later BAs use it."""
@@ -460,7 +467,10 @@ class Frontend:
         nfix = cfg.ba_fixed_poses if fixed_first is None else fixed_first
         fixed = torch.zeros(len(frames), dtype=torch.bool, device=self.device)
         fixed[: max(nfix, 0)] = True
-        if len(frames) <= nfix:
+        for f in self.pinned:
+            if f in pos:
+                fixed[pos[f]] = True
+        if bool(fixed.all()):
             return
         tb = time.perf_counter()
         poses, disps = dense_ba(poses, disps, self.gintr, bi, bj, target, weight, fixed, self.params,
@@ -474,6 +484,7 @@ class Frontend:
         """Drop redundant keyframe ``frame``; it follows keyframe ``anchor`` from now on."""
         kf = self.kf.pop(frame)
         self.kf_order.remove(frame)
+        self.pinned.discard(frame)
         self.anchors[frame] = anchor_of(kf.pose_cw, self.kf[anchor].pose_cw, anchor)
         self.graph.remove_frame(frame, self.op.drop_edges)
         self.op.remove_frame(frame)

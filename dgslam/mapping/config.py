@@ -7,6 +7,7 @@ from dataclasses import dataclass
 @dataclass
 class MappingConfig:
     iters: int = 40  # optimisation iterations per keyframe (paper: 40)
+    first_iters: int = 200  # optimisation iterations of the first keyframe (the initialisation: new Gaussians start at init_opacity and need more steps to become opaque, as MonoGS's and SplaTAM's longer initial mapping)
     frames_per_iter: int = 1  # window keyframes rendered per iteration (taken round-robin, the current keyframe first)
     window_overlap: int = 2  # earlier keyframes with the largest overlap added to the window (besides the current and last one)
     overlap_samples: int = 400  # pixels sampled (grid) to measure keyframe overlap
@@ -47,3 +48,10 @@ class MappingConfig:
     recheck_window: int = 4  # the recheck projects them into this many most recent keyframes
     recheck_min_observations: int = 2  # fewer consistent observations than this -> removed
     recheck_depth_tolerance: float = 0.05  # metres; |point z - keyframe depth| below this is a consistent observation
+    exposure: bool = True  # a per-keyframe affine brightness exp(a) C + b (auto-exposure), started from fine tracking's estimate and optimised with the map; the first keyframe's is fixed (the map's colour scale); false = none
+    lr_exposure: float = 0.01  # Adam step size of the keyframes' exposure (a, b)
+    defer_until_kept: bool = True  # with the front end: map a keyframe once the front end has kept it (its redundancy check at the next keyframe; dropped ones are never mapped); false = map every admitted keyframe at once
+    trust: bool = True  # per-pixel trust weights on the L1 terms (dgslam.mapping.trust): keyframe blur against the window, and a pixel's render residual against the same point's residuals in the other window keyframes
+    trust_sigma: float = 0.1  # trust: residual excess (intensity in [0, 1]) over the other views' median at which a pixel's weight halves (Cauchy)
+    trust_blur_power: float = 1.0  # trust: a keyframe's weight is min(1, sharpness / window median) to this power (0 = no blur weight)
+    trust_radius: int = 1  # trust: pixels; a distrusted pixel's neighbours within this radius take its weight (min filter; 0 = none)

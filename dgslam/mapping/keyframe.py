@@ -17,7 +17,8 @@ class MapKeyframe:
 
     frame_index: index of the frame in the sequence; rgb ``[3, h, w]`` in [0, 1]; depth ``[h, w]`` metres (0 invalid);
     static ``[h, w]`` bool (True = static in the motion mask); pose_c2w ``[4, 4]`` float64 camera-to-world, the pose
-    the map was optimised with (kept in sync with the front end while the keyframe is in its window).
+    the map was optimised with (kept in sync with the front end while the keyframe is in its window); exposure: the
+    starting ``(a, b)`` of its affine brightness ``exp(a) C + b`` (fine tracking's estimate; ``mapping.exposure``).
     """
 
     frame_index: int
@@ -25,6 +26,7 @@ class MapKeyframe:
     depth: Tensor
     static: Tensor
     pose_c2w: Tensor
+    exposure: tuple[float, float] = (0.0, 0.0)
 
 
 def downscale_intrinsics(intr: Intrinsics, factor: int) -> Intrinsics:

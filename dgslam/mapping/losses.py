@@ -59,10 +59,15 @@ def masked_ssim(render: Tensor, target: Tensor, mask: Tensor | None, window: int
     return (s * m).sum() / n.clamp_min(1.0)
 
 
-def masked_l1(render: Tensor, target: Tensor, mask: Tensor) -> Tensor:
-    """Mean absolute error over ``mask [H, W]`` pixels (all channels of ``[C, H, W]`` or ``[H, W]`` inputs); 0 when empty."""
+def masked_l1(render: Tensor, target: Tensor, mask: Tensor, weight: Tensor | None = None) -> Tensor:
+    """Mean absolute error over ``mask [H, W]`` pixels (all channels of ``[C, H, W]`` or ``[H, W]`` inputs); 0 when empty.
+
+    ``weight [H, W]``: per-pixel weights (a weighted mean over the mask).
+    """
     diff = (render - target).abs()
     m = mask.to(render.dtype)
+    if weight is not None:
+        m = m * weight.to(render.dtype)
     if diff.dim() == 3:
         return (diff * m[None]).sum() / (m.sum() * diff.shape[0]).clamp_min(1.0)
     return (diff * m).sum() / m.sum().clamp_min(1.0)
@@ -79,18 +84,20 @@ def mapping_loss(
     w_depth: float,
     ssim_window: int = 11,
     ssim_sigma: float = 1.5,
+    weight: Tensor | None = None,
 ) -> tuple[Tensor, dict[str, float]]:
     """Paper eq. 11: ``w_color L1(colour) + w_ssim (1 - SSIM) + w_depth L1(depth)``, all over static pixels.
 
     Args:
         color, target_color: ``[3, H, W]``; depth, target_depth: ``[H, W]`` metres (target 0 = invalid);
         static: ``[H, W]`` bool, True = static in the motion mask.
+        weight: optional ``[H, W]`` pixel trust weights of the L1 terms (:mod:`dgslam.mapping.trust`).
     Returns:
         (scalar loss, {"color", "ssim", "depth"} parts as floats)
     """
-    l_color = masked_l1(color, target_color, static)
+    l_color = masked_l1(color, target_color, static, weight)
     valid = static & (target_depth > 0)
-    l_depth = masked_l1(depth, target_depth, valid)
+    l_depth = masked_l1(depth, target_depth, valid, weight)
     s = masked_ssim(color, target_color, static, ssim_window, ssim_sigma) if w_ssim > 0 else color.new_ones(())
     loss = w_color * l_color + w_ssim * (1 - s) + w_depth * l_depth
     if not math.isfinite(float(loss.detach())):

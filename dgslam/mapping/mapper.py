@@ -24,7 +24,7 @@ import torch
 from dgslam.gaussians.map import GaussianMap
 from dgslam.geometry.camera import Intrinsics
 from dgslam.geometry.se3 import inverse
-from dgslam.mapping import adding, pruning
+from dgslam.mapping import adding, pruning, trust
 from dgslam.mapping.config import MappingConfig
 from dgslam.mapping.keyframe import MapKeyframe
 from dgslam.mapping.losses import mapping_loss
@@ -79,6 +79,20 @@ class Mapper:
         self.keyframes: dict[int, MapKeyframe] = {}
         self.order: list[int] = []  # frame indices of mapped keyframes, in order
         self.cap_warned = 0
+        self._exposure: dict[int, Tensor] = {}  # frame index -> [2] (a, b) of the keyframe's affine brightness
+
+    def exposure(self, frame_index: int) -> tuple[float, float]:
+        """``(a, b)`` of mapped keyframe ``frame_index``: the map's colour C is seen there as ``exp(a) C + b``."""
+        e = self._exposure.get(frame_index)
+        return (0.0, 0.0) if e is None else (float(e[0]), float(e[1]))
+
+    def apply_exposure(self, frame_index: int, color: Tensor) -> Tensor:
+        """``color [3, h, w]`` (a render) as keyframe ``frame_index`` saw it: ``exp(a) color + b``."""
+        e = self._exposure.get(frame_index)
+        if e is None:
+            return color
+        e = e.to(color.device, color.dtype)
+        return torch.exp(e[0]) * color + e[1]
 
     # ------------------------------------------------------------------ bookkeeping
     def __len__(self) -> int:
@@ -120,6 +134,8 @@ class Mapper:
         kf.pose_c2w = kf.pose_c2w.detach().to(torch.float64).cpu()
         counter = len(self.order)
         self.keyframes[kf.frame_index] = kf
+        if self.cfg.exposure and counter > 0:  # the first keyframe fixes the colour scale of the map (gauge)
+            self._exposure[kf.frame_index] = torch.tensor(kf.exposure, dtype=torch.float64)
         self.order.append(kf.frame_index)
         stats = MappingStats(frame_index=kf.frame_index)
         cfg = self.cfg
@@ -132,7 +148,7 @@ class Mapper:
             self.intr, cfg.window_overlap, cfg.overlap_samples,
         )
         stats.window = window
-        self._optimise([self.keyframes[k] for k in window], stats)
+        self._optimise([self.keyframes[k] for k in window], stats, cfg.first_iters if counter == 0 else cfg.iters)
 
         if cfg.prune_enabled and len(self.gmap):
             with torch.no_grad():
@@ -203,31 +219,65 @@ class Mapper:
         stats.added_stage2 = int((st == 2).sum())
 
     # ------------------------------------------------------------------ optimisation (paper eq. 11)
-    def _optimise(self, window: list[MapKeyframe], stats: MappingStats) -> None:
+    def _optimise(self, window: list[MapKeyframe], stats: MappingStats, iters: int) -> None:
         cfg = self.cfg
-        if len(self.gmap) == 0 or cfg.iters <= 0:
+        if len(self.gmap) == 0 or iters <= 0:
             return
         opt = self.gmap.optimizer
+        # the window's exposures, optimised with the map (their own Adam; the first keyframe's is fixed at (0, 0))
+        expo = {kf.frame_index: self._exposure[kf.frame_index].to(self.device, self.gmap.dtype).requires_grad_(True)
+                for kf in window if kf.frame_index in self._exposure}
+        eopt = torch.optim.Adam(list(expo.values()), lr=cfg.lr_exposure) if expo else None
+        weights = self._trust_weights(window, expo) if cfg.trust else {}
         k = 0
-        for it in range(cfg.iters):
+        for it in range(iters):
             opt.zero_grad(set_to_none=True)
+            if eopt is not None:
+                eopt.zero_grad(set_to_none=True)
             total = 0.0
             loss = None
             for _ in range(max(1, min(cfg.frames_per_iter, len(window)))):
                 kf = window[k % len(window)]
                 k += 1
                 out = self.render(kf.pose_c2w)
+                color = out.color
+                e = expo.get(kf.frame_index)
+                if e is not None:
+                    color = torch.exp(e[0]) * color + e[1]
                 l, _ = mapping_loss(
-                    out.color, out.depth, kf.rgb, kf.depth, kf.static, cfg.w_color, cfg.w_ssim, cfg.w_depth,
-                    cfg.ssim_window, cfg.ssim_sigma,
+                    color, out.depth, kf.rgb, kf.depth, kf.static, cfg.w_color, cfg.w_ssim, cfg.w_depth,
+                    cfg.ssim_window, cfg.ssim_sigma, weight=weights.get(kf.frame_index),
                 )
                 loss = l if loss is None else loss + l
                 total += float(l.detach())
             loss.backward()
             opt.step()
+            if eopt is not None:
+                eopt.step()
             if it == 0:
                 stats.loss_first = total
             stats.loss_last = total
+        for f, e in expo.items():
+            self._exposure[f] = e.detach().to("cpu", torch.float64)
+
+    @torch.no_grad()
+    def _trust_weights(self, window: list[MapKeyframe], expo: dict[int, Tensor]) -> dict[int, Tensor]:
+        """``mapping.trust``: per-pixel weights ``[h, w]`` of the window's keyframes (dgslam.mapping.trust) from the
+        map's render at the start of this window's optimisation."""
+        cfg = self.cfg
+        if len(window) < 2:
+            return {}
+        res = []
+        for kf in window:
+            color = self.render(kf.pose_c2w).color
+            e = expo.get(kf.frame_index)
+            if e is not None:
+                color = torch.exp(e[0]) * color + e[1]
+            res.append(trust.colour_residual(color, kf.rgb, kf.static))
+        cons = trust.consistency_weights(res, [kf.depth for kf in window], [kf.pose_c2w.to(self.device) for kf in window],
+                                         self.intr, cfg.trust_sigma, cfg.recheck_depth_tolerance)
+        blur = trust.blur_weights([kf.rgb for kf in window], cfg.trust_blur_power)
+        return {kf.frame_index: trust.smooth_weights(c, cfg.trust_radius) * b for kf, c, b in zip(window, cons, blur)}
 
     # ------------------------------------------------------------------ pruning stage 2 (recheck)
     def _recheck(self, counter: int) -> int:

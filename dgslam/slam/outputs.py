@@ -9,7 +9,8 @@ Layout::
     traj_keyframes.txt   the keyframes' poses, TUM format
     map.ply              the Gaussian map, 3DGS PLY layout
     mesh.ply             TSDF fusion of rendered depth/colour at the keyframe poses
-    keyframes/<frame>_{render,input,mask}.png   map render, input colour, motion mask (255 = dynamic)
+    keyframes/<frame>_{render,input,mask}.png   map render (with the keyframe's estimated exposure), input colour,
+                         motion mask (255 = dynamic)
     preview/<frame>.png  render | input | mask side by side, for a few keyframes
 """
 from __future__ import annotations
@@ -155,7 +156,8 @@ class RunWriter:
             kf = mapper.keyframes[k]
             with torch.no_grad():
                 out = mapper.render(kf.pose_c2w)
-            ren = _u8(out.color.permute(1, 2, 0))
+            # the map as this keyframe saw it: its estimated affine brightness applied (mapping.exposure)
+            ren = _u8(mapper.apply_exposure(k, out.color).permute(1, 2, 0))
             inp = _u8(kf.rgb.permute(1, 2, 0))
             msk = ((~kf.static).cpu().numpy().astype(np.uint8)) * 255
             if k in ids:

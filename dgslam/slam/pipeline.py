@@ -123,6 +123,8 @@ class DGSLAM:
         self.dynamic_masks: dict[int, Tensor] = {}  # Frame.index -> [H, W] bool fused motion mask (True = dynamic)
         self.kf_age: dict[int, Tensor] = {}  # Frame.index -> [H, W] int64 label ages (MaskResult.age), for propagation
         self.keyframes: list[KeyframeInfo] = []
+        self._pending = None  # mapping.defer_until_kept: (frame, rgb, depth, masks, coarse, tracking) of the newest keyframe
+        self.dropped_keyframes: list[int] = []  # admitted keyframes the front end dropped before they were mapped
         self.timing = {"frontend": 0.0, "masks": 0.0, "tracking": 0.0, "mapping": 0.0, "finish": 0.0}
 
     # ------------------------------------------------------------------ helpers
@@ -211,6 +213,8 @@ class DGSLAM:
         self.online_poses.append(pose)
         if not tr.is_keyframe:
             return
+        # the previous admitted keyframe is mapped now that the front end has judged it (kept or dropped as redundant)
+        self._settle_pending()
         if "mask" not in holder:
             holder["mask"] = self._motion_mask(depth, pose, sem)
         res = holder["mask"]
@@ -221,18 +225,46 @@ class DGSLAM:
             if tracking.refined:
                 pose = tracking.pose_c2w
                 self.frontend.set_keyframe_pose(frame.index, pose)
+                if (self.cfg.tracking.write_back == "pin"
+                        and tracking.reliable_fraction >= self.cfg.tracking.pin_min_reliable):
+                    self.frontend.pin_keyframe(frame.index)
                 self.online_poses[-1] = pose
                 # the depth-warp mask again from the refined pose (as the constant-velocity path does): it is what
                 # the map and the front end's later bundle adjustments of this keyframe see
                 res = self._motion_mask(depth, pose, sem)
                 self.frontend.set_static_mask(frame.index, ~res.fused)
-        # earlier keyframes still in the front end's window may have moved in its BA: map with their latest poses
+        if self.cfg.mapping.defer_until_kept:
+            self._register(frame, depth, res, pose)
+            self._pending = (frame, rgb, depth, res, coarse, tracking)
+            return
+        self._sync_frontend_poses()
+        self._register(frame, depth, res, pose)
+        self._map(frame, rgb, depth, res, pose, coarse, tracking)
+
+    def _sync_frontend_poses(self) -> None:
+        """Earlier keyframes still in the front end's window may have moved in its BA: map with their latest poses."""
         live = self._frontend_keyframes()
         for k in self.kf_order:
             if k in live:
                 self.kf_pose[k] = torch.as_tensor(self.frontend.keyframe_pose(k)).to(torch.float64).cpu()
                 self.mapper.update_pose(k, self.kf_pose[k])
-        self._map(frame, rgb, depth, res, pose, coarse, tracking)
+
+    def _settle_pending(self) -> None:
+        """``mapping.defer_until_kept``: map the pending keyframe if the front end kept it, else forget it (its pose
+        follows the keyframe it was merged into; its mask leaves the mask window)."""
+        if self._pending is None:
+            return
+        frame, rgb, depth, res, coarse, tracking = self._pending
+        self._pending = None
+        k = frame.index
+        if k not in set(int(i) for i in self.frontend.all_keyframe_ids()):
+            self.kf_order.remove(k)
+            for d in (self.kf_depth, self.kf_pose, self.dynamic_masks, self.kf_age):
+                d.pop(k, None)
+            self.dropped_keyframes.append(k)
+            return
+        self._sync_frontend_poses()
+        self._map(frame, rgb, depth, res, self.kf_pose[k], coarse, tracking)
 
     def _step_constant_velocity(self, pos: int, frame: Frame, rgb: Tensor, depth: Tensor, sem: Optional[Tensor]) -> None:
         coarse = self.cv.predict()
@@ -248,12 +280,13 @@ class DGSLAM:
         if pos % max(1, self.cfg.tracking.keyframe_every) == 0:
             if tracking is not None and tracking.refined:
                 res = self._motion_mask(depth, pose, sem)
+            self._register(frame, depth, res, pose)
             self._map(frame, rgb, depth, res, pose, coarse, tracking)
 
     def _fine(self, index: int, rgb: Tensor, depth: Tensor, static: Tensor, pose: Tensor) -> TrackingResult:
         t0 = time.perf_counter()
         r, d, s = downscale_images(rgb, depth, static, self.cfg.tracking.downscale)
-        out = self.tracker.track(self.mapper.gmap, r, d, s, pose, frame_index=index)
+        out = self.tracker.track(self.mapper.gmap, r, d, s, pose, frame_index=index, exposure=self._last_exposure())
         self.timing["tracking"] += time.perf_counter() - t0
         return out
 
@@ -282,30 +315,41 @@ class DGSLAM:
             self.mapper.update_static(p, downscale_static(~grown, self.cfg.mapping.downscale))
         self.timing["masks"] += time.perf_counter() - t0
 
-    def _map(self, frame, rgb, depth, masks, pose, coarse, tracking) -> None:
-        dynamic = masks.fused
+    def _register(self, frame, depth: Tensor, masks, pose: Tensor) -> None:
+        """A new keyframe joins the mask window (its depth, pose, mask and label ages); earlier masks are re-judged."""
         self._refresh_masks(depth, pose, masks)
+        k = frame.index
+        self.kf_order.append(k)
+        self.kf_depth[k] = depth
+        self.kf_pose[k] = pose
+        self.dynamic_masks[k] = masks.fused
+        self.kf_age[k] = masks.age
+        # only the last masks.window keyframes' depths and label ages are needed for later masks (one more is kept: a
+        # pending keyframe the front end drops brings an older one back into the window)
+        for p in self.kf_order[: -self.cfg.masks.window - 1]:
+            self.kf_depth.pop(p, None)
+            self.kf_age.pop(p, None)
+
+    def _map(self, frame, rgb, depth, masks, pose, coarse, tracking) -> None:
+        """Map a registered keyframe with its latest motion mask (re-judged since it was registered)."""
+        k = frame.index
+        dynamic = self.dynamic_masks[k]
         t0 = time.perf_counter()
         r, d, s = downscale_images(rgb, depth, ~dynamic, self.cfg.mapping.downscale)
-        stats = self.mapper.map_keyframe(MapKeyframe(frame.index, r, d, s, pose))
+        exposure = tracking.exposure if (tracking is not None and tracking.refined) else self._last_exposure()
+        stats = self.mapper.map_keyframe(MapKeyframe(k, r, d, s, pose, exposure=exposure))
         self.timing["mapping"] += time.perf_counter() - t0
         if self.cfg.tracking.enabled and self.cfg.tracking.depth_bias_correction:
             t1 = time.perf_counter()
             _, dt_, st_ = downscale_images(rgb, depth, ~dynamic, self.cfg.tracking.downscale)
             self.tracker.depth_bias = self.tracker.measure_depth_bias(self.mapper.gmap, dt_, st_, pose)
             self.timing["tracking"] += time.perf_counter() - t1
-        k = frame.index
-        self.kf_order.append(k)
-        self.kf_depth[k] = depth
-        self.kf_pose[k] = pose
-        self.dynamic_masks[k] = dynamic
-        self.kf_age[k] = masks.age
-        # only the last masks.window keyframes' depths and label ages are needed for later masks
-        for p in self.kf_order[: -self.cfg.masks.window]:
-            self.kf_depth.pop(p, None)
-            self.kf_age.pop(p, None)
-        self.keyframes.append(KeyframeInfo(frame.index, float(frame.timestamp), coarse, tracking, stats,
+        self.keyframes.append(KeyframeInfo(k, float(frame.timestamp), coarse, tracking, stats,
                                            float(dynamic.float().mean())))
+
+    def _last_exposure(self) -> tuple[float, float]:
+        """The affine brightness ``(a, b)`` of the last mapped keyframe (the start of the next frame's)."""
+        return self.mapper.exposure(self.mapper.order[-1]) if self.mapper.order else (0.0, 0.0)
 
     # ------------------------------------------------------------------ the end
     def current_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
@@ -322,6 +366,8 @@ class DGSLAM:
         """
         if self.num_frames == 0:
             raise ValueError("DGSLAM.finish: no frames were tracked")
+        if self._pending is not None:  # the newest keyframe: kept (nothing after it can make it redundant)
+            self._settle_pending()
         t0 = time.perf_counter()
         if self.frontend is not None and frames is not None and self.cfg.frontend.refill:
             self.frontend.global_ba()

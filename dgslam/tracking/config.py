@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 
 @dataclass
@@ -21,3 +22,15 @@ class TrackingConfig:
     outlier_depth_residual: float = 0.1  # metres; pixels whose rendered depth at the coarse pose differs from the sensor depth by more than this are left out of fine tracking (dynamic parts the motion mask missed, map holes); 0 = off
     depth_bias_correction: bool = True  # subtract the map's rendered-minus-sensor depth bias, measured at the last mapped keyframe (FineTracker.measure_depth_bias), from the rendered depth; false = the paper's raw depth term
     explode_factor: float = 4.0  # loss above this multiple of the starting loss (or non-finite) -> stop, failure logged
+    solver: Literal["adam", "gauss_newton"] = "gauss_newton"  # adam: the paper's first-order steps (iters, lr_*); gauss_newton: Levenberg-Marquardt on the same L1 cost with the analytic render Jacobian (dgslam.tracking.gauss_newton), one render per iteration
+    gn_iters: int = 10  # gauss_newton: iterations (each renders once; rejected steps raise the damping)
+    gn_damping: float = 0.001  # gauss_newton: starting Levenberg-Marquardt damping, relative to the diagonal
+    gn_min_step: float = 1e-5  # gauss_newton: stop once an accepted step moves every twist component less than this (m / rad)
+    gn_delta_color: float = 0.02  # gauss_newton: half-width of the quadratic core of the colour L1 (IRLS), intensity in [0, 1]
+    gn_delta_depth: float = 0.01  # gauss_newton: half-width of the quadratic core of the depth L1 (IRLS), metres
+    gn_alpha_min: float = 0.5  # gauss_newton: the Jacobian is used where the render's accumulated opacity (and its neighbours') exceeds this
+    gn_edge_ratio: float = 0.05  # gauss_newton: a rendered depth step between neighbours above this fraction of the depth is an occlusion edge (no Jacobian there)
+    exposure: bool = True  # gauss_newton: estimate the frame's affine brightness exp(a) C + b against the map (auto-exposure); false = none
+    exposure_prior: float = 0.01  # gauss_newton: ridge weight pulling (a, b) towards their starting values (the last keyframe's)
+    write_back: Literal["init", "pin"] = "init"  # with the front end: init = the refined keyframe pose is the front end's new value, which its later BAs may move; pin = those BAs hold it fixed (the map's evidence wins), when the pixel evidence suffices (pin_min_reliable)
+    pin_min_reliable: float = 0.5  # write_back pin: a refined pose is pinned only when at least this fraction of the image was static and reliable (else it is written back as init)

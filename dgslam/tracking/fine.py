@@ -33,6 +33,8 @@ from dgslam.mapping.losses import masked_l1
 from dgslam.render import render_from_config
 from dgslam.render.config import RenderConfig
 from dgslam.tracking.config import TrackingConfig
+from dgslam.tracking.gauss_newton import Residuals, damped_step, normal_equations, weighted_l1
+from dgslam.tracking.jacobian import render_pose_jacobian
 
 Tensor = torch.Tensor
 log = logging.getLogger("dgslam.tracking")
@@ -60,6 +62,8 @@ class TrackingResult:
     reliable_fraction: float = 0.0
     jump_translation: float = 0.0
     jump_rotation: float = 0.0
+    exposure: tuple[float, float] = (0.0, 0.0)
+    solver: str = "adam"
 
 
 def tracking_loss(color: Tensor, depth: Tensor, rgb: Tensor, sensor_depth: Tensor, mask: Tensor, depth_mask: Tensor,
@@ -110,12 +114,16 @@ class FineTracker:
         return float((out.depth - depth)[ok].median())
 
     def track(self, gmap: GaussianMap, rgb: Tensor, depth: Tensor, static: Tensor, pose_c2w: Tensor,
-              frame_index: int = -1) -> TrackingResult:
-        """Refine ``pose_c2w [4, 4]`` (coarse camera-to-world) on ``rgb [3, h, w]``, ``depth [h, w]`` (metres, 0 invalid), ``static [h, w]`` bool."""
+              frame_index: int = -1, exposure: tuple[float, float] = (0.0, 0.0)) -> TrackingResult:
+        """Refine ``pose_c2w [4, 4]`` (coarse camera-to-world) on ``rgb [3, h, w]``, ``depth [h, w]`` (metres, 0
+        invalid), ``static [h, w]`` bool. ``exposure``: the starting ``(a, b)`` of the frame's affine brightness
+        (``tracking.exposure``; e.g. the last keyframe's), ignored by the Adam solver."""
         cfg = self.cfg
         coarse = pose_c2w.detach().to(torch.float64).cpu()
         if len(gmap) == 0:
             return self._fallback(coarse, "the map is empty", frame_index)
+        if cfg.solver == "gauss_newton":
+            return self._track_gauss_newton(gmap, rgb, depth, static, coarse, frame_index, exposure)
         dt, dev = gmap.dtype, gmap.device
         T0 = inverse(coarse).to(device=dev, dtype=dt)
         rgb, depth, static = rgb.to(dev, dt), depth.to(dev, dt), static.to(dev)
@@ -170,6 +178,85 @@ class FineTracker:
             log.warning("frame %d: fine tracking failure: %s; kept the best pose before it", frame_index, failure_reason)
             return TrackingResult(refined, True, failure_reason, True, **res)
         return TrackingResult(refined, True, **res)
+
+    def _residuals(self, out, rgb: Tensor, depth: Tensor, mask: Tensor, depth_mask: Tensor, a: float, b: float,
+                   bias: float) -> Residuals:
+        gain = math.exp(a) if self.cfg.exposure else 1.0
+        off = b if self.cfg.exposure else 0.0
+        return Residuals(gain * out.color + off - rgb, out.depth - bias - depth, mask, depth_mask)
+
+    @torch.no_grad()
+    def _track_gauss_newton(self, gmap: GaussianMap, rgb: Tensor, depth: Tensor, static: Tensor, coarse: Tensor,
+                            frame_index: int, exposure: tuple[float, float]) -> TrackingResult:
+        """``tracking.solver: gauss_newton``: Levenberg-Marquardt on the IRLS form of eq. 9 (dgslam.tracking.gauss_newton)
+        with the analytic render Jacobian (dgslam.tracking.jacobian); one render per iteration, a step is kept only
+        when the render at the new pose has a lower cost (else the damping grows)."""
+        cfg = self.cfg
+        dt, dev = gmap.dtype, gmap.device
+        rgb, depth, static = rgb.to(dev, dt), depth.to(dev, dt), static.to(dev)
+        bias = self.depth_bias if cfg.depth_bias_correction else 0.0
+        T = inverse(coarse).to(device=dev, dtype=dt)
+        a, b = (float(exposure[0]), float(exposure[1])) if cfg.exposure else (0.0, 0.0)
+        out = render_from_config(gmap, self.intr, T, self.render_cfg, detach_gaussians=True)
+        mask = self._reliable(out.alpha, out.depth - bias, depth, static)
+        frac = float(mask.float().mean())
+        if frac < cfg.min_reliable_fraction:
+            return self._fallback(
+                coarse, f"{frac:.1%} of pixels are static and reliable (< tracking.min_reliable_fraction="
+                f"{cfg.min_reliable_fraction})", frame_index, reliable_fraction=frac, solver="gauss_newton",
+            )
+        depth_mask = mask & (depth > 0)
+        res = self._residuals(out, rgb, depth, mask, depth_mask, a, b, bias)
+        loss = weighted_l1(res, cfg.w_color, cfg.w_depth)
+        loss_start = loss
+        n = 8 if cfg.exposure else 6
+        ridge = torch.zeros(n, dtype=torch.float64)
+        if cfg.exposure:
+            ridge[6:] = cfg.exposure_prior
+        lam = cfg.gn_damping
+        jac = None
+        it = 0
+        for it in range(cfg.gn_iters):
+            if jac is None:
+                jac = render_pose_jacobian(out.color, out.depth, out.alpha, self.intr, cfg.gn_alpha_min, cfg.gn_edge_ratio)
+                H, g = normal_equations(res, jac, out.color, math.exp(a), cfg.exposure, cfg.w_color, cfg.w_depth,
+                                        cfg.gn_delta_color, cfg.gn_delta_depth)
+                g = g.to(torch.float64)
+                if cfg.exposure:  # the prior pulls (a, b) towards the starting values
+                    g[6] += cfg.exposure_prior * (a - exposure[0])
+                    g[7] += cfg.exposure_prior * (b - exposure[1])
+            step = damped_step(H, g, lam, ridge)
+            if not bool(torch.isfinite(step).all()):
+                break
+            T_new = se3_exp(step[:6].to(dev, dt)) @ T
+            a_new = a + float(step[6]) if cfg.exposure else a
+            b_new = b + float(step[7]) if cfg.exposure else b
+            out_new = render_from_config(gmap, self.intr, T_new, self.render_cfg, detach_gaussians=True)
+            res_new = self._residuals(out_new, rgb, depth, mask, depth_mask, a_new, b_new, bias)
+            loss_new = weighted_l1(res_new, cfg.w_color, cfg.w_depth)
+            log.debug("frame %d GN %d: cost %.5f -> %.5f (lambda %.1e) step |v| %.2e m |w| %.2e rad, a %.4f b %.4f",
+                      frame_index, it, loss, loss_new, lam, float(step[:3].norm()), float(step[3:6].norm()), a_new, b_new)
+            if math.isfinite(loss_new) and loss_new < loss:
+                T, a, b, out, res, loss = T_new, a_new, b_new, out_new, res_new, loss_new
+                jac = None
+                lam = max(lam * 0.3, 1e-9)
+                if float(step[:6].abs().max()) < cfg.gn_min_step:
+                    break
+            else:
+                lam *= 10.0
+                if lam > 1e6:
+                    break
+        refined = orthonormalize(inverse(T.to(torch.float64).cpu()))
+        rel = inverse(coarse) @ refined
+        jt = float(rel[:3, 3].norm())
+        jr = float(rotation_angle(rel[:3, :3]))
+        info = dict(loss_start=loss_start, loss_best=loss, iters=it + 1, reliable_fraction=frac,
+                    jump_translation=jt, jump_rotation=jr, exposure=(a, b), solver="gauss_newton")
+        if jt > cfg.max_jump_translation or jr > cfg.max_jump_rotation:
+            reason = (f"pose jump {jt * 100:.1f} cm / {math.degrees(jr):.2f} deg beyond tracking.max_jump_translation="
+                      f"{cfg.max_jump_translation} m / max_jump_rotation={cfg.max_jump_rotation} rad")
+            return self._fallback(coarse, reason, frame_index, failure=True, **info)
+        return TrackingResult(refined, True, **info)
 
     def _fallback(self, coarse: Tensor, reason: str, frame_index: int, failure: bool = False, **kw) -> TrackingResult:
         if failure:
