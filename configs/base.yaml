@@ -9,6 +9,7 @@ data:  # dataset loading (dgslam.data)
   sequence: ''  # sequence folder, relative to root (absolute paths are kept)
   camera: ''  # tum/synthetic: fr1|fr2|fr3 or "FX,FY,CX,CY[,W,H]" (pixels); "" = from manifest.json or the sequence name
   undistort: true  # undistort colour (bilinear) and depth (nearest) with the camera's k1, k2, p1, p2, k3 where it has distortion (TUM fr1/fr2; fr3, BONN, synthetic have none: untouched); false = use the distorted frames as pinhole
+  retime_depth: true  # the SLAM loop moves each depth image to its colour image's instant with the camera's constant-velocity motion (dgslam.slam.retime; TUM-layout depth timestamps; fr1/rpy: up to 20 ms apart); false = depth used as if taken with the colour
   start: 0  # first frame index (after association)
   end: -1  # one past the last frame index; -1 = to the end
   stride: 1  # take every stride-th frame
@@ -143,6 +144,9 @@ tracking:  # fine Gaussian tracking (dgslam.tracking), paper 3.3
   exposure_prior: 0.01  # gauss_newton: ridge weight pulling (a, b) towards their starting values (the last keyframe's)
   write_back: init  # with the front end: init = the refined keyframe pose is the front end's new value, which its later BAs may move; pin = those BAs hold it fixed (the map's evidence wins), when the pixel evidence suffices (pin_min_reliable)
   pin_min_reliable: 0.5  # write_back pin: a refined pose is pinned only when at least this fraction of the image was static and reliable (else it is written back as init)
+  fusion: fine  # with the front end: fine = an accepted fine pose replaces the coarse one; evidence = the pose on the geodesic from coarse (t=0) to fine (t=1) with the lowest map cost / map cost at t=0 + fusion_flow_weight x flow cost / flow cost at t=0 (the front end's weighted reprojection residual of the keyframe's edges, Frontend.pose_cost)
+  fusion_steps: 4  # evidence: t is searched on 0, 1/n, ..., 1 (n renders)
+  fusion_flow_weight: 1.0  # evidence: weight of the relative flow cost against the relative map cost
 mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   iters: 40  # optimisation iterations per keyframe (paper: 40)
   first_iters: 200  # optimisation iterations of the first keyframe (the initialisation: new Gaussians start at init_opacity and need more steps to become opaque, as MonoGS's and SplaTAM's longer initial mapping)
@@ -193,6 +197,9 @@ mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   trust_sigma: 0.1  # trust: residual excess (intensity in [0, 1]) over the other views' median at which a pixel's weight halves (Cauchy)
   trust_blur_power: 1.0  # trust: a keyframe's weight is min(1, sharpness / window median) to this power (0 = no blur weight)
   trust_radius: 1  # trust: pixels; a distrusted pixel's neighbours within this radius take its weight (min filter; 0 = none)
+  final_refine_iters: 0  # after the run: iterations of a joint refinement of every keyframe pose and the map (Mapper.refine_jointly, one keyframe per iteration); the refined poses replace the front end's before the trajectory filler; 0 = off
+  final_refine_lr_translation: 0.0005  # final refinement: Adam step size of the keyframes' translation twists, metres
+  final_refine_lr_rotation: 0.0005  # final refinement: Adam step size of the keyframes' rotation twists, radians
 render:  # the rasterizer (dgslam.render)
   backend: auto  # auto: gsplat on CUDA, cpu kernel on CPU
   near: 0.01  # metres; Gaussians closer than this to the camera are culled

@@ -196,3 +196,52 @@ def test_refill_re_places_non_keyframes():
     n = fe.refill(frames)
     assert n == len([f for f in fe.frames if f not in fe.kf_order])
     assert _max_err(fe.finalize(), poses) < 2e-3
+
+
+def test_global_ba_does_not_move_a_perfectly_consistent_graph():
+    """Keyframe poses and depths set to the truth, oracle flow: every residual is zero, so the global BA (proximity
+    and neighbour edges over all keyframes) must leave every pose where it is. (No depth prior: the sensor depth
+    averaged over a cell is not the ray-cast depth at its centre, which would be an inconsistency of its own.)"""
+    poses = _trajectory(14)
+    frames = _frames(poses)
+    fe = Frontend(_cfg(global_ba=True, global_ba_rounds=3, depth_prior_weight=0.0), INTR, torch.device("cpu"), update_op=OracleUpdate(poses))
+    for f in frames:
+        fe.track(f)
+    g = INTR.scaled(W // 8, H // 8)
+    for k in fe.all_keyframe_ids():
+        fe.kf[k].pose_cw = se3.inverse(torch.as_tensor(poses[k]))
+        fe.kf[k].disp = torch.as_tensor(1 / _depth(poses[k], g, H // 8, W // 8))
+    before = {k: fe.keyframe_pose(k).clone() for k in fe.all_keyframe_ids()}
+    assert len(before) >= 3
+    fe.global_ba()
+    for k, T in before.items():
+        torch.testing.assert_close(fe.keyframe_pose(k), T, rtol=0, atol=1e-6)  # float32 flow targets
+    # the same graph with one keyframe moved is pulled back towards the truth
+    fe2 = Frontend(_cfg(global_ba=True, global_ba_rounds=3), INTR, torch.device("cpu"), update_op=OracleUpdate(poses))
+    for f in frames:
+        fe2.track(f)
+    k = fe2.all_keyframe_ids()[len(before) // 2]
+    T = fe2.keyframe_pose(k).clone()
+    T[0, 3] += 0.02
+    fe2.set_keyframe_pose(k, T)
+    fe2.global_ba()
+    assert float((fe2.keyframe_pose(k)[:3, 3] - torch.as_tensor(poses[k])[:3, 3]).norm()) < 0.005
+
+
+def test_pinned_keyframe_is_held_by_later_bundle_adjustments():
+    poses = _trajectory(14)
+    frames = _frames(poses)
+    fe = Frontend(_cfg(), INTR, torch.device("cpu"), update_op=OracleUpdate(poses))
+    pinned = None
+    for f in frames:
+        r = fe.track(f)
+        if pinned is None and r.is_keyframe and f.index >= 3:
+            pinned = f.index
+            T = fe.keyframe_pose(pinned).clone()
+            T[1, 3] += 0.01  # a pose from elsewhere (e.g. fine tracking), deliberately off by 1 cm
+            fe.set_keyframe_pose(pinned, T)
+            fe.pin_keyframe(pinned)
+    if pinned in fe.all_keyframe_ids():
+        torch.testing.assert_close(fe.keyframe_pose(pinned), T, rtol=0, atol=0)
+    else:  # dropped as redundant: the pin goes with it
+        assert pinned not in fe.pinned

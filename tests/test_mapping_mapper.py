@@ -65,3 +65,40 @@ def test_wrong_resolution_is_refused():
     m = Mapper(MappingConfig(iters=0), RenderConfig(), INTR.scaled(20, 15), torch.device("cpu"))
     with pytest.raises(ValueError, match="map resolution"):
         m.map_keyframe(_keyframe())
+
+
+def test_joint_refinement_pulls_a_perturbed_keyframe_pose_back():
+    """Three keyframes rendered from a known map at known poses; one pose is stored 1 cm / 0.6 deg off. The joint
+    refinement of poses and map moves it back towards the truth and leaves the gauge keyframe where it was."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from render_scenes import textured_wall_scene
+
+    from dgslam.geometry.se3 import inverse, se3_exp
+    from dgslam.render import render_from_config
+
+    intr = Intrinsics(60.0, 60.0, 31.5, 23.5, 64, 48)
+    rcfg = RenderConfig(sh_degree=0)
+    m = Mapper(MappingConfig(iters=0, first_iters=0, add_enabled=False, prune_enabled=False, exposure=False, trust=False),
+               rcfg, intr, torch.device("cpu"))
+    m.gmap = textured_wall_scene(texture_scale=0.6, jitter=0.02)
+    m.gmap.make_optimizer({k: 0.0 for k in ("means", "log_scales", "quats", "opacity_logits", "sh_dc", "sh_rest")})
+    truth = {}
+    for k, x in enumerate([0.0, 0.05, 0.1]):
+        T = torch.eye(4, dtype=torch.float64)
+        T[0, 3] = x
+        with torch.no_grad():
+            out = render_from_config(m.gmap, intr, inverse(T).float(), rcfg)
+        truth[k] = T
+        stored = T
+        if k == 2:
+            stored = se3_exp(torch.tensor([0.01, -0.005, 0.0, 0.0, 0.01, 0.0], dtype=torch.float64)) @ T
+        m.map_keyframe(MapKeyframe(k, out.color, out.depth, torch.ones(48, 64, dtype=torch.bool), stored))
+    before = float((m.keyframes[2].pose_c2w[:3, 3] - truth[2][:3, 3]).norm())
+    poses = m.refine_jointly([0, 1, 2], iters=150, lr_translation=5e-4, lr_rotation=5e-4)
+    after = float((poses[2][:3, 3] - truth[2][:3, 3]).norm())
+    assert after < 0.3 * before, (before, after)
+    assert torch.equal(poses[0], truth[0])  # the gauge
+    assert float((poses[1][:3, 3] - truth[1][:3, 3]).norm()) < 0.003

@@ -41,7 +41,7 @@ def setup():
 def test_fine_tracking_recovers_a_perturbed_pose(setup):
     rcfg, gmap, gt, rgb, depth = setup
     start = se3_exp(torch.tensor([0.01, -0.008, 0.006, 0.004, -0.005, 0.003], dtype=torch.float64)) @ gt
-    cfg = TrackingConfig(iters=60, lr_translation=0.002, lr_rotation=0.002, opacity_threshold=0.9)
+    cfg = TrackingConfig(solver="adam", iters=60, lr_translation=0.002, lr_rotation=0.002, opacity_threshold=0.9)
     res = FineTracker(cfg, rcfg, INTR, torch.device("cpu")).track(gmap, rgb, depth, torch.ones_like(depth, dtype=torch.bool), start)
     t0, r0 = _err(start, gt)
     t1, r1 = _err(res.pose_c2w, gt)

@@ -12,6 +12,7 @@ class DataConfig:
     sequence: str = ""  # sequence folder, relative to root (absolute paths are kept)
     camera: str = ""  # tum/synthetic: fr1|fr2|fr3 or "FX,FY,CX,CY[,W,H]" (pixels); "" = from manifest.json or the sequence name
     undistort: bool = True  # undistort colour (bilinear) and depth (nearest) with the camera's k1, k2, p1, p2, k3 where it has distortion (TUM fr1/fr2; fr3, BONN, synthetic have none: untouched); false = use the distorted frames as pinhole
+    retime_depth: bool = True  # the SLAM loop moves each depth image to its colour image's instant with the camera's constant-velocity motion (dgslam.slam.retime; TUM-layout depth timestamps; fr1/rpy: up to 20 ms apart); false = depth used as if taken with the colour
     start: int = 0  # first frame index (after association)
     end: int = -1  # one past the last frame index; -1 = to the end
     stride: int = 1  # take every stride-th frame

@@ -26,6 +26,8 @@ class Frame:
         intrinsics: pinhole intrinsics for this frame's resolution.
         semantic: optional ``[H, W]`` bool, True = dynamic by the semantic prior.
         name: the colour file's stem, used to match precomputed masks.
+        depth_timestamp: seconds, the depth image's own timestamp (TUM: associated within ``data.max_dt``); None =
+            taken with the colour image.
     """
 
     index: int
@@ -35,6 +37,7 @@ class Frame:
     intrinsics: Intrinsics
     semantic: Optional[np.ndarray] = None
     name: str = ""
+    depth_timestamp: Optional[float] = None
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,7 @@ class FrameRecord:
     depth_path: Path
     name: str
     source: str = ""  # e.g. "rgb.txt:12, depth.txt:14" for error messages
+    depth_timestamp: Optional[float] = None  # seconds; the depth image's own timestamp (None = the colour one)
 
 
 def select(n: int, start: int, end: int, stride: int, what: str) -> range:
@@ -212,7 +213,8 @@ class Sequence:
                 f"calibration's {native.width}x{native.height}"
             )
         rgb, depth = self.geometry.apply(rgb, depth)
-        return Frame(index=i, timestamp=rec.timestamp, rgb=rgb, depth=depth, intrinsics=self.intrinsics, name=rec.name)
+        return Frame(index=i, timestamp=rec.timestamp, rgb=rgb, depth=depth, intrinsics=self.intrinsics, name=rec.name,
+                     depth_timestamp=rec.depth_timestamp)
 
     def __iter__(self) -> Iterator[Frame]:
         for i in range(len(self)):

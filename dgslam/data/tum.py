@@ -193,7 +193,7 @@ class TUMSequence(Sequence):
                 warnings.warn(f"skipping frame t={r.timestamp:.6f}: " + "; ".join(missing), DatasetWarning, stacklevel=3)
                 missing = []
                 continue
-            records.append(FrameRecord(r.timestamp, rp, dp, rp.stem, src))
+            records.append(FrameRecord(r.timestamp, rp, dp, rp.stem, src, depth_timestamp=d.timestamp))
         return records
 
     def _load_ground_truth(self, gt_path: Path, max_dt: float, interpolate: bool, on_bad_frame: str, left, right) -> None:

@@ -188,6 +188,32 @@ class Frontend:
         self._kf(frame_idx)
         (self.pinned.add if pinned else self.pinned.discard)(frame_idx)
 
+    def pose_cost(self, frame_idx: int, pose_c2w: Optional[Tensor] = None) -> float:
+        """The flow evidence on keyframe ``frame_idx``'s pose: the weighted squared residual ``sum w |target - coords|^2``
+        (1/8-grid pixels^2) of the last update round's edges that touch it, with its pose replaced by ``pose_c2w``
+        (None = its current pose) and every other pose and depth as they are. NaN when it has no such edge."""
+        self._kf(frame_idx)  # a keyframe, or KeyError
+        e = self.graph.last
+        if e is None or e.ii.numel() == 0:
+            return float("nan")
+        sel = ((e.ii == frame_idx) | (e.jj == frame_idx)).nonzero().reshape(-1)
+        sel = torch.tensor([int(s) for s in sel if int(e.ii[s]) in self.kf and int(e.jj[s]) in self.kf],
+                           dtype=torch.long, device=self.device)
+        if sel.numel() == 0:
+            return float("nan")
+        ii, jj = e.ii[sel], e.jj[sel]
+        frames = sorted(set(ii.tolist()) | set(jj.tolist()), key=self.kf_order.index)
+        poses, disps, _, masks, pos = self._stack(frames)
+        if pose_c2w is not None:
+            poses = poses.clone()
+            poses[pos[frame_idx]] = se3.inverse(pose_c2w.to(F64).to(self.device))
+        li = torch.tensor([pos[f] for f in ii.tolist()], device=self.device)
+        lj = torch.tensor([pos[f] for f in jj.tolist()], device=self.device)
+        rep = reproject(poses, disps, self.gintr, li, lj, min_depth=self.cfg.min_depth)
+        target = e.target[sel].to(F64)
+        w = self._weight(e.weight[sel], masks, li, lj, rep.coords, target) * rep.valid[..., None]
+        return float((w * (target - rep.coords) ** 2).sum())
+
     def set_static_mask(self, frame_idx: int, mask: Tensor) -> None:
         """Set keyframe ``frame_idx``'s [H, W] static mask (1 static); later BAs use it."""
         self._kf(frame_idx).mask = self._mask_cells(mask, frame_idx)

@@ -55,3 +55,6 @@ class MappingConfig:
     trust_sigma: float = 0.1  # trust: residual excess (intensity in [0, 1]) over the other views' median at which a pixel's weight halves (Cauchy)
     trust_blur_power: float = 1.0  # trust: a keyframe's weight is min(1, sharpness / window median) to this power (0 = no blur weight)
     trust_radius: int = 1  # trust: pixels; a distrusted pixel's neighbours within this radius take its weight (min filter; 0 = none)
+    final_refine_iters: int = 0  # after the run: iterations of a joint refinement of every keyframe pose and the map (Mapper.refine_jointly, one keyframe per iteration); the refined poses replace the front end's before the trajectory filler; 0 = off
+    final_refine_lr_translation: float = 0.0005  # final refinement: Adam step size of the keyframes' translation twists, metres
+    final_refine_lr_rotation: float = 0.0005  # final refinement: Adam step size of the keyframes' rotation twists, radians

@@ -62,12 +62,16 @@ def masked_ssim(render: Tensor, target: Tensor, mask: Tensor | None, window: int
 def masked_l1(render: Tensor, target: Tensor, mask: Tensor, weight: Tensor | None = None) -> Tensor:
     """Mean absolute error over ``mask [H, W]`` pixels (all channels of ``[C, H, W]`` or ``[H, W]`` inputs); 0 when empty.
 
-    ``weight [H, W]``: per-pixel weights (a weighted mean over the mask).
+    ``weight [H, W]``: per-pixel weights of the absolute errors; the mean still divides by the number of mask pixels,
+    so a keyframe whose weights are all below 1 counts less than one with weights 1.
     """
     diff = (render - target).abs()
     m = mask.to(render.dtype)
     if weight is not None:
-        m = m * weight.to(render.dtype)
+        w = m * weight.to(render.dtype)
+        if diff.dim() == 3:
+            return (diff * w[None]).sum() / (m.sum() * diff.shape[0]).clamp_min(1.0)
+        return (diff * w).sum() / m.sum().clamp_min(1.0)
     if diff.dim() == 3:
         return (diff * m[None]).sum() / (m.sum() * diff.shape[0]).clamp_min(1.0)
     return (diff * m).sum() / m.sum().clamp_min(1.0)

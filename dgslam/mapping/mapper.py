@@ -23,7 +23,7 @@ import torch
 
 from dgslam.gaussians.map import GaussianMap
 from dgslam.geometry.camera import Intrinsics
-from dgslam.geometry.se3 import inverse
+from dgslam.geometry.se3 import inverse, orthonormalize, se3_exp
 from dgslam.mapping import adding, pruning, trust
 from dgslam.mapping.config import MappingConfig
 from dgslam.mapping.keyframe import MapKeyframe
@@ -259,6 +259,56 @@ class Mapper:
             stats.loss_last = total
         for f, e in expo.items():
             self._exposure[f] = e.detach().to("cpu", torch.float64)
+
+    def refine_jointly(self, frame_ids: list[int], iters: int, lr_translation: float, lr_rotation: float) -> dict[int, Tensor]:
+        """Joint refinement of keyframe poses and the map (a photometric bundle adjustment over the finished map).
+
+        ``iters`` iterations; each renders one keyframe of ``frame_ids`` (round robin) at ``exp(xi_k) T_cw,k`` and steps
+        paper eq. 11 (with the keyframe's exposure and trust weights) w.r.t. the map and ``xi_k`` (Adam, step sizes
+        ``lr_translation`` m / ``lr_rotation`` rad). The first keyframe of the map stays fixed (the gauge). Returns
+        ``{frame index: refined camera-to-world [4, 4] float64}`` and stores them in the keyframes.
+        """
+        cfg = self.cfg
+        ids = [k for k in frame_ids if k in self.keyframes]
+        if len(ids) < 2 or iters <= 0 or len(self.gmap) == 0:
+            return {}
+        gauge = self.order[0]
+        kfs = [self.keyframes[k] for k in ids]
+        dev, dt = self.device, self.gmap.dtype
+        T0 = {kf.frame_index: inverse(kf.pose_c2w).to(dev, dt) for kf in kfs}
+        xi = {kf.frame_index: torch.zeros(6, dtype=dt, device=dev, requires_grad=True) for kf in kfs
+              if kf.frame_index != gauge}
+        popt = torch.optim.Adam([{"params": [x], "lr": 1.0} for x in xi.values()])
+        scale = torch.tensor([lr_translation] * 3 + [lr_rotation] * 3, dtype=dt, device=dev)
+        expo = {f: e.to(dev, dt) for f, e in self._exposure.items()}
+        opt = self.gmap.optimizer
+        weights = {}
+        for it in range(iters):
+            kf = kfs[it % len(kfs)]
+            f = kf.frame_index
+            if it % len(kfs) == 0 and cfg.trust:
+                weights = self._trust_weights(kfs, expo) if len(kfs) <= 8 else {}
+            opt.zero_grad(set_to_none=True)
+            popt.zero_grad(set_to_none=True)
+            T = T0[f] if f not in xi else se3_exp(xi[f] * scale) @ T0[f]
+            out = render_from_config(self.gmap, self.intr, T, self.render_cfg)
+            color = out.color
+            e = expo.get(f)
+            if e is not None:
+                color = torch.exp(e[0]) * color + e[1]
+            loss, _ = mapping_loss(color, out.depth, kf.rgb, kf.depth, kf.static, cfg.w_color, cfg.w_ssim, cfg.w_depth,
+                                   cfg.ssim_window, cfg.ssim_sigma, weight=weights.get(f))
+            loss.backward()
+            opt.step()
+            popt.step()
+        out = {}
+        for kf in kfs:
+            f = kf.frame_index
+            if f in xi:
+                T = se3_exp(xi[f].detach() * scale) @ T0[f]
+                kf.pose_c2w = orthonormalize(inverse(T.to(torch.float64).cpu()))
+            out[f] = kf.pose_c2w
+        return out
 
     @torch.no_grad()
     def _trust_weights(self, window: list[MapKeyframe], expo: dict[int, Tensor]) -> dict[int, Tensor]:

@@ -100,7 +100,8 @@ def run_one(variant: str, sequence: str, config: Path, overrides: list[str], out
         rec = m.get("recon") or {}
         row.update(ate_rmse_m=m.get("ate_rmse_m"), acc_cm=rec.get("acc_cm"), comp_cm=rec.get("comp_cm"),
                    comp_ratio=rec.get("comp_ratio"), psnr=m.get("psnr"), fps=m.get("fps"), peak_mb=m.get("peak_mb"),
-                   frames=m.get("frames"), keyframes=m.get("keyframes"), status=m.get("status"))
+                   frames=m.get("frames"), keyframes=m.get("keyframes"), status=m.get("status"),
+                   timing_s=m.get("timing_s"), tracking=m.get("tracking"))
     if proc.returncode != 0:
         row["status"] = "failed"
         row["error"] = (proc.stderr or proc.stdout)[-2000:]
@@ -111,12 +112,20 @@ def fmt(v, spec):
     return "-" if v is None else format(v, spec)
 
 
+def stage_ms(row: dict) -> str:
+    """``front / mask / fine / map / finish`` milliseconds per frame of a row (``-`` without timing)."""
+    t, n = row.get("timing_s") or {}, row.get("frames")
+    if not t or not n:
+        return "-"
+    return " / ".join(f"{1000 * t.get(k, 0.0) / n:.0f}" for k in ("frontend", "masks", "tracking", "mapping", "finish"))
+
+
 def table(rows: list[dict]) -> str:
     """Markdown table with, per sequence, each variant's ATE as a ratio to ``full``."""
     full = {r["sequence"]: r["ate_rmse_m"] for r in rows if r["variant"] == "full"}
     head = ("| variant | sequence | frames | ATE RMSE (cm) | ATE / full | acc (cm) | comp (cm) | comp ratio (%) | "
-            "PSNR (dB) | fps | peak MB |")
-    lines = [head, "|" + "---|" * 11]
+            "PSNR (dB) | fps | peak MB | kf | front / mask / fine / map / finish ms per frame |")
+    lines = [head, "|" + "---|" * 13]
     for r in rows:
         f = full.get(r["sequence"])
         ratio = r["ate_rmse_m"] / f if (f and r["ate_rmse_m"] is not None) else None
@@ -124,6 +133,7 @@ def table(rows: list[dict]) -> str:
             f"| {r['variant']} | {r['sequence']} | {fmt(r['frames'], 'd')} | "
             f"{fmt(None if r['ate_rmse_m'] is None else r['ate_rmse_m'] * 100, '.2f')} | {fmt(ratio, '.2f')} | "
             f"{fmt(r['acc_cm'], '.2f')} | {fmt(r['comp_cm'], '.2f')} | {fmt(r['comp_ratio'], '.1f')} | "
-            f"{fmt(r['psnr'], '.2f')} | {fmt(r['fps'], '.2f')} | {fmt(r['peak_mb'], '.0f')} |"
+            f"{fmt(r['psnr'], '.2f')} | {fmt(r['fps'], '.2f')} | {fmt(r['peak_mb'], '.0f')} | "
+            f"{fmt(r.get('keyframes'), 'd')} | {stage_ms(r)} |"
         )
     return "\n".join(lines)

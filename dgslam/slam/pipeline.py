@@ -9,9 +9,14 @@ Per frame (:meth:`DGSLAM.step`):
    it calls back after its first BA round and gets the keyframe's motion mask (depth warp over the last
    ``masks.window`` keyframes, united with the prior), used by its remaining BA rounds;
 3. keyframes only: fine tracking against the map (:class:`dgslam.tracking.fine.FineTracker`), the refined pose
-   written back into the front end (``set_keyframe_pose``), then mapping (:class:`dgslam.mapping.mapper.Mapper`).
+   (``tracking.fusion: evidence``: the point between coarse and fine that the map and flow residuals favour) written
+   back into the front end (``set_keyframe_pose``; ``tracking.write_back: pin`` also holds it fixed in later BAs),
+   then mapping (:class:`dgslam.mapping.mapper.Mapper`); with ``mapping.defer_until_kept`` a keyframe is mapped
+   only once the front end's redundancy check at the next keyframe has kept it (dropped ones are never mapped).
 
-At the end (:meth:`DGSLAM.finish`) the front end's final global BA and trajectory filler give every frame a pose.
+At the end (:meth:`DGSLAM.finish`) the front end's final global BA (``frontend.global_ba``), the optional joint
+refinement of keyframe poses and map (``mapping.final_refine_iters``) and the trajectory filler give every frame a
+pose.
 Without the front end (``frontend.enabled: false``) every frame is fine-tracked from a constant-velocity start and
 every ``tracking.keyframe_every``-th frame is mapped.
 
@@ -22,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Optional
@@ -36,6 +42,7 @@ from dgslam.mapping.keyframe import MapKeyframe, downscale_images, downscale_int
 from dgslam.mapping.mapper import Mapper, MappingStats
 from dgslam.masks import MotionMaskGenerator
 from dgslam.slam.coarse import ConstantVelocity
+from dgslam.slam.retime import body_velocity, retime_depth
 from dgslam.slam.config import SLAMConfig
 from dgslam.tracking.fine import FineTracker, TrackingResult
 
@@ -178,6 +185,7 @@ class DGSLAM:
         if frame.index in self.position:
             raise ValueError(f"frame index {frame.index} ({frame.name}) was already tracked")
         self.position[frame.index] = pos
+        frame = self._retime(frame)
         rgb = torch.from_numpy(np.ascontiguousarray(frame.rgb)).to(self.device, torch.float32).permute(2, 0, 1).contiguous()
         depth = torch.from_numpy(np.ascontiguousarray(frame.depth)).to(self.device, torch.float32)
         sem = self._semantic(frame)
@@ -185,6 +193,20 @@ class DGSLAM:
             self._step_frontend(pos, frame, rgb, depth, sem)
         else:
             self._step_constant_velocity(pos, frame, rgb, depth, sem)
+
+    def _retime(self, frame: Frame) -> Frame:
+        """``data.retime_depth``: the frame's depth moved to its colour instant (dgslam.slam.retime)."""
+        if (not self.cfg.data.retime_depth or frame.depth_timestamp is None or len(self.online_poses) < 2
+                or self.timestamps[-1] <= self.timestamps[-2]):
+            return frame
+        dt = float(frame.depth_timestamp) - float(frame.timestamp)
+        if abs(dt) < 1e-6:
+            return frame
+        t0 = time.perf_counter()
+        vel = body_velocity(self.online_poses[-2], self.online_poses[-1], self.timestamps[-1] - self.timestamps[-2])
+        depth = retime_depth(torch.from_numpy(np.ascontiguousarray(frame.depth)), self.intr, vel, dt).numpy()
+        self.timing["frontend"] += time.perf_counter() - t0
+        return dataclasses.replace(frame, depth=depth)
 
     def _step_frontend(self, pos: int, frame: Frame, rgb: Tensor, depth: Tensor, sem: Optional[Tensor]) -> None:
         holder = {}
@@ -222,6 +244,8 @@ class DGSLAM:
         tracking = None
         if self.cfg.tracking.enabled and len(self.mapper) > 0:
             tracking = self._fine(frame.index, rgb, depth, ~res.fused, pose)
+            if tracking.refined and self.cfg.tracking.fusion == "evidence":
+                self._fuse(frame.index, coarse, tracking)
             if tracking.refined:
                 pose = tracking.pose_c2w
                 self.frontend.set_keyframe_pose(frame.index, pose)
@@ -290,6 +314,32 @@ class DGSLAM:
         self.timing["tracking"] += time.perf_counter() - t0
         return out
 
+    def _fuse(self, index: int, coarse: Tensor, tracking: TrackingResult) -> None:
+        """``tracking.fusion: evidence``: move ``tracking.pose_c2w`` to the point of the coarse -> fine geodesic where
+        relative map cost + ``fusion_flow_weight`` x relative flow cost is lowest (``tracking.fusion_t``)."""
+        cfg = self.cfg.tracking
+        t0 = time.perf_counter()
+        fine = tracking.pose_c2w
+        xi = se3.se3_log(fine @ se3.inverse(coarse))  # left increment, world frame: P(t) = exp(t xi) coarse
+        f0 = self.frontend.pose_cost(index, coarse)
+        m0 = self.tracker.cost(self.mapper.gmap, coarse, tracking.exposure)
+        best_t, best_c = 0.0, 1.0 + cfg.fusion_flow_weight
+        n = max(1, cfg.fusion_steps)
+        if math.isfinite(f0) and f0 > 0 and m0 > 0:
+            for i in range(1, n + 1):
+                t = i / n
+                P = fine if i == n else se3.orthonormalize(se3.se3_exp(t * xi) @ coarse)
+                c = (self.tracker.cost(self.mapper.gmap, P, tracking.exposure) / m0
+                     + cfg.fusion_flow_weight * self.frontend.pose_cost(index, P) / f0)
+                if c < best_c:
+                    best_t, best_c = t, c
+        else:
+            best_t = 1.0  # no flow evidence on this keyframe: the map decides
+        tracking.fusion_t = best_t
+        if best_t < 1.0:
+            tracking.pose_c2w = coarse.clone() if best_t == 0.0 else se3.orthonormalize(se3.se3_exp(best_t * xi) @ coarse)
+        self.timing["tracking"] += time.perf_counter() - t0
+
     def _refresh_masks(self, depth: Tensor, pose: Tensor, masks, keyframes: Optional[list[int]] = None) -> None:
         """``masks.refresh_previous``: re-judge the last ``masks.window`` keyframes with the new keyframe as a later
         associated keyframe (the depth warp is symmetric in time: a point of keyframe p in front of what the new
@@ -352,6 +402,26 @@ class DGSLAM:
         return self.mapper.exposure(self.mapper.order[-1]) if self.mapper.order else (0.0, 0.0)
 
     # ------------------------------------------------------------------ the end
+    def _final_refine(self) -> None:
+        """``mapping.final_refine_iters``: poses and map refined jointly over every mapped keyframe the front end kept
+        (dgslam.mapping.mapper.Mapper.refine_jointly); the refined poses go back into the front end."""
+        m = self.cfg.mapping
+        if self.frontend is not None:
+            self._sync_frontend_poses()
+            ids = [k for k in self.kf_order if k in set(int(i) for i in self.frontend.all_keyframe_ids())]
+        else:
+            ids = list(self.kf_order)
+        poses = self.mapper.refine_jointly(ids, m.final_refine_iters, m.final_refine_lr_translation,
+                                           m.final_refine_lr_rotation)
+        for k, P in poses.items():
+            self.kf_pose[k] = P
+            if self.frontend is not None:
+                self.frontend.set_keyframe_pose(k, P)
+            else:
+                self.online_poses[self.position[k]] = P
+        log.info("final refinement: %d keyframe poses refined jointly with the map (%d iterations)", len(poses),
+                 m.final_refine_iters)
+
     def current_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
         """(timestamps ``[n]``, poses ``[n, 4, 4]``) of the frames tracked so far, as known online."""
         if not self.online_poses:
@@ -369,8 +439,11 @@ class DGSLAM:
         if self._pending is not None:  # the newest keyframe: kept (nothing after it can make it redundant)
             self._settle_pending()
         t0 = time.perf_counter()
-        if self.frontend is not None and frames is not None and self.cfg.frontend.refill:
+        if self.frontend is not None:
             self.frontend.global_ba()
+        if self.cfg.mapping.final_refine_iters > 0:
+            self._final_refine()
+        if self.frontend is not None and frames is not None and self.cfg.frontend.refill:
 
             def own_static(frame: Frame):
                 sem = self._semantic(frame)

@@ -34,3 +34,6 @@ class TrackingConfig:
     exposure_prior: float = 0.01  # gauss_newton: ridge weight pulling (a, b) towards their starting values (the last keyframe's)
     write_back: Literal["init", "pin"] = "init"  # with the front end: init = the refined keyframe pose is the front end's new value, which its later BAs may move; pin = those BAs hold it fixed (the map's evidence wins), when the pixel evidence suffices (pin_min_reliable)
     pin_min_reliable: float = 0.5  # write_back pin: a refined pose is pinned only when at least this fraction of the image was static and reliable (else it is written back as init)
+    fusion: Literal["fine", "evidence"] = "fine"  # with the front end: fine = an accepted fine pose replaces the coarse one; evidence = the pose on the geodesic from coarse (t=0) to fine (t=1) with the lowest map cost / map cost at t=0 + fusion_flow_weight x flow cost / flow cost at t=0 (the front end's weighted reprojection residual of the keyframe's edges, Frontend.pose_cost)
+    fusion_steps: int = 4  # evidence: t is searched on 0, 1/n, ..., 1 (n renders)
+    fusion_flow_weight: float = 1.0  # evidence: weight of the relative flow cost against the relative map cost

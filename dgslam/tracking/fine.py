@@ -1,5 +1,14 @@
 """Fine camera tracking against the Gaussian map (paper 3.3, eq. 8-9).
 
+Two solvers (``tracking.solver``):
+
+* ``gauss_newton`` (default): Levenberg-Marquardt on the IRLS form of the same L1 cost
+  (:mod:`dgslam.tracking.gauss_newton`) with the analytic pose Jacobian of the render
+  (:mod:`dgslam.tracking.jacobian`) and, with ``tracking.exposure``, the frame's affine brightness ``exp(a) C + b``
+  as two more unknowns; one render per iteration (no backward pass), a step kept only when the render at the new
+  pose has a lower cost. The reliable mask below is taken at the coarse pose and held fixed.
+* ``adam``: the paper's first-order scheme, described next.
+
 Starting from the coarse (front-end) pose, the world-to-camera pose is refined by a left twist
 ``T_cw = exp([v, w]) @ T_cw0`` (the project's convention, :mod:`dgslam.geometry.se3`) with Adam for
 ``tracking.iters`` iterations on
@@ -64,6 +73,7 @@ class TrackingResult:
     jump_rotation: float = 0.0
     exposure: tuple[float, float] = (0.0, 0.0)
     solver: str = "adam"
+    fusion_t: float = 1.0  # tracking.fusion evidence: where on the coarse (0) -> fine (1) geodesic the pose was taken
 
 
 def tracking_loss(color: Tensor, depth: Tensor, rgb: Tensor, sensor_depth: Tensor, mask: Tensor, depth_mask: Tensor,
@@ -81,6 +91,7 @@ class FineTracker:
         self.intr = intr
         self.device = device
         self.depth_bias = 0.0  # metres; the map's rendered-minus-sensor depth at its last keyframe (measure_depth_bias)
+        self._last = None  # (rgb, depth, mask, depth_mask, bias) of the last Gauss-Newton track (for cost())
 
     def _reliable(self, alpha: Tensor, rendered_depth: Tensor, depth: Tensor, static: Tensor) -> Tensor:
         """``[h, w]`` bool: static, opaque enough (``tracking.opacity_threshold``, paper eq. 8) and, with
@@ -206,6 +217,7 @@ class FineTracker:
                 f"{cfg.min_reliable_fraction})", frame_index, reliable_fraction=frac, solver="gauss_newton",
             )
         depth_mask = mask & (depth > 0)
+        self._last = (rgb, depth, mask, depth_mask, bias)
         res = self._residuals(out, rgb, depth, mask, depth_mask, a, b, bias)
         loss = weighted_l1(res, cfg.w_color, cfg.w_depth)
         loss_start = loss
@@ -257,6 +269,15 @@ class FineTracker:
                       f"{cfg.max_jump_translation} m / max_jump_rotation={cfg.max_jump_rotation} rad")
             return self._fallback(coarse, reason, frame_index, failure=True, **info)
         return TrackingResult(refined, True, **info)
+
+    @torch.no_grad()
+    def cost(self, gmap: GaussianMap, pose_c2w: Tensor, exposure: tuple[float, float]) -> float:
+        """The Gauss-Newton cost of the frame last tracked (same pixels, bias) at another pose and exposure."""
+        rgb, depth, mask, depth_mask, bias = self._last
+        T = inverse(pose_c2w.to(torch.float64).cpu()).to(device=gmap.device, dtype=gmap.dtype)
+        out = render_from_config(gmap, self.intr, T, self.render_cfg, detach_gaussians=True)
+        return weighted_l1(self._residuals(out, rgb, depth, mask, depth_mask, exposure[0], exposure[1], bias),
+                           self.cfg.w_color, self.cfg.w_depth)
 
     def _fallback(self, coarse: Tensor, reason: str, frame_index: int, failure: bool = False, **kw) -> TrackingResult:
         if failure:
