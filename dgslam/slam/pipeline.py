@@ -315,26 +315,27 @@ class DGSLAM:
         return out
 
     def _fuse(self, index: int, coarse: Tensor, tracking: TrackingResult) -> None:
-        """``tracking.fusion: evidence``: move ``tracking.pose_c2w`` to the point of the coarse -> fine geodesic where
-        relative map cost + ``fusion_flow_weight`` x relative flow cost is lowest (``tracking.fusion_t``)."""
+        """``tracking.fusion: evidence``: follow the fine pose along the geodesic from the coarse one (t = 0) to it
+        (t = 1) as far as the front end's flow evidence allows: the largest ``t`` of ``0, 1/n, ..., 1`` at which the
+        keyframe's weighted flow residual (Frontend.pose_cost) is at most ``1 + tracking.fusion_flow_tolerance`` times
+        its value at the coarse pose and the map cost is below its coarse value. Sets ``tracking.fusion_t``."""
         cfg = self.cfg.tracking
         t0 = time.perf_counter()
         fine = tracking.pose_c2w
         xi = se3.se3_log(fine @ se3.inverse(coarse))  # left increment, world frame: P(t) = exp(t xi) coarse
         f0 = self.frontend.pose_cost(index, coarse)
-        m0 = self.tracker.cost(self.mapper.gmap, coarse, tracking.exposure)
-        best_t, best_c = 0.0, 1.0 + cfg.fusion_flow_weight
-        n = max(1, cfg.fusion_steps)
-        if math.isfinite(f0) and f0 > 0 and m0 > 0:
-            for i in range(1, n + 1):
+        best_t = 1.0  # no flow evidence on this keyframe: the map decides
+        if math.isfinite(f0) and f0 > 0:
+            m0 = self.tracker.cost(self.mapper.gmap, coarse, tracking.exposure)
+            n = max(1, cfg.fusion_steps)
+            best_t = 0.0
+            for i in range(n, 0, -1):  # from the fine pose back towards the coarse one
                 t = i / n
                 P = fine if i == n else se3.orthonormalize(se3.se3_exp(t * xi) @ coarse)
-                c = (self.tracker.cost(self.mapper.gmap, P, tracking.exposure) / m0
-                     + cfg.fusion_flow_weight * self.frontend.pose_cost(index, P) / f0)
-                if c < best_c:
-                    best_t, best_c = t, c
-        else:
-            best_t = 1.0  # no flow evidence on this keyframe: the map decides
+                if (self.frontend.pose_cost(index, P) <= (1.0 + cfg.fusion_flow_tolerance) * f0
+                        and self.tracker.cost(self.mapper.gmap, P, tracking.exposure) < m0):
+                    best_t = t
+                    break
         tracking.fusion_t = best_t
         if best_t < 1.0:
             tracking.pose_c2w = coarse.clone() if best_t == 0.0 else se3.orthonormalize(se3.se3_exp(best_t * xi) @ coarse)

@@ -11,7 +11,7 @@ class TrackingConfig:
     iters: int = 20  # optimisation iterations per frame (paper: 20)
     opacity_threshold: float = 0.9  # tau_track: accumulated opacity above which a pixel is reliable (paper eq. 8; the paper gives no value)
     w_color: float = 0.5  # lambda_1 of paper eq. 9 (colour L1 term)
-    w_depth: float = 1.0  # lambda_2 of paper eq. 9 (depth L1 term, metres)
+    w_depth: float = 0.1  # lambda_2 of paper eq. 9 (depth L1 term, metres); the paper gives no value: 0.1, its mapping depth weight (at 1.0 the depth term pulls the pose on real Kinect frames: fr1/rpy 60 frames 4.47 cm, at 0.1 3.71 cm; BENCHMARKS.md)
     lr_translation: float = 0.001  # Adam step size of the translation part of the left twist, metres
     lr_rotation: float = 0.001  # Adam step size of the rotation part of the left twist, radians
     downscale: int = 1  # render at 1/downscale of the working resolution (speed)
@@ -34,6 +34,6 @@ class TrackingConfig:
     exposure_prior: float = 0.01  # gauss_newton: ridge weight pulling (a, b) towards their starting values (the last keyframe's)
     write_back: Literal["init", "pin"] = "init"  # with the front end: init = the refined keyframe pose is the front end's new value, which its later BAs may move; pin = those BAs hold it fixed (the map's evidence wins), when the pixel evidence suffices (pin_min_reliable)
     pin_min_reliable: float = 0.5  # write_back pin: a refined pose is pinned only when at least this fraction of the image was static and reliable (else it is written back as init)
-    fusion: Literal["fine", "evidence"] = "fine"  # with the front end: fine = an accepted fine pose replaces the coarse one; evidence = the pose on the geodesic from coarse (t=0) to fine (t=1) with the lowest map cost / map cost at t=0 + fusion_flow_weight x flow cost / flow cost at t=0 (the front end's weighted reprojection residual of the keyframe's edges, Frontend.pose_cost)
-    fusion_steps: int = 4  # evidence: t is searched on 0, 1/n, ..., 1 (n renders)
-    fusion_flow_weight: float = 1.0  # evidence: weight of the relative flow cost against the relative map cost
+    fusion: Literal["fine", "evidence"] = "fine"  # with the front end: fine = an accepted fine pose replaces the coarse one; evidence = the fine pose is followed from the coarse one only as far as the front end's flow residual of the keyframe allows (fusion_flow_tolerance; Frontend.pose_cost)
+    fusion_steps: int = 4  # evidence: points tried on the geodesic coarse -> fine (t = 1, (n-1)/n, ..., 1/n; up to 2 renders each)
+    fusion_flow_tolerance: float = 0.1  # evidence: the keyframe's weighted flow residual may rise by at most this fraction over its value at the coarse pose
