@@ -50,7 +50,7 @@ class MappingConfig:
     recheck_depth_tolerance: float = 0.05  # metres; |point z - keyframe depth| below this is a consistent observation
     exposure: bool = True  # a per-keyframe affine brightness exp(a) C + b (auto-exposure), started from fine tracking's estimate and optimised with the map; the first keyframe's is fixed (the map's colour scale); false = none
     lr_exposure: float = 0.01  # Adam step size of the keyframes' exposure (a, b)
-    defer_until_kept: bool = True  # with the front end: map a keyframe once the front end has kept it (its redundancy check at the next keyframe; dropped ones are never mapped); false = map every admitted keyframe at once
+    defer_until_kept: bool = False  # with the front end: true = map a keyframe only once the front end has kept it (its redundancy check at the next keyframe; dropped ones are never mapped); false = map every keyframe the front end admits (the default: the front end drops keyframes by flow distance, which is about poses, not map coverage; mapping only the kept ones lost walking_xyz completion 85 -> 59 %, BENCHMARKS.md)
     trust: bool = True  # per-pixel trust weights on the L1 terms (dgslam.mapping.trust): keyframe blur against the window, and a pixel's render residual against the same point's residuals in the other window keyframes
     trust_sigma: float = 0.1  # trust: residual excess (intensity in [0, 1]) over the other views' median at which a pixel's weight halves (Cauchy)
     trust_blur_power: float = 1.0  # trust: a keyframe's weight is min(1, sharpness / window median) to this power (0 = no blur weight)
