@@ -2,8 +2,10 @@
 """Benchmark DG-SLAM variants side by side (full, no_masks, coarse_only, fine_only) on synthetic presets and TUM folders.
 
 Each run is a separate `scripts/run_slam.py` process (so peak memory is per run); its run folder is kept under
---out. Rows: {variant, sequence, ate_rmse_m, acc_cm, comp_cm, comp_ratio, psnr, fps, peak_mb, frames} (recon fields
-null without ground-truth geometry). Working resolution: front end 320x240, map and fine tracking 160x120.
+--out. Rows: {variant, sequence, ate_rmse_m, acc_cm, comp_cm, comp_ratio, psnr, fps, peak_mb, frames, keyframes,
+timing_s, tracking} (recon fields null without ground-truth geometry; timing_s: seconds per stage, shown in the
+table as milliseconds per frame). Working resolution: front end 320x240, map and fine tracking 160x120. TUM folders
+take configs/base.yaml, so distorted cameras (fr1/fr2) are undistorted (data.undistort, the default).
 
 Examples:
   python scripts/bench_slam.py --presets walking_xyz,crowd --frames 60 --json bench_slam.json

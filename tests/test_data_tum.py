@@ -72,7 +72,10 @@ def test_real_tum_options_and_undistort():
     np.testing.assert_array_equal(seq.timestamps, full.timestamps[10:40:3])
     intr = seq.intrinsics
     assert (intr.width, intr.height) == (312, 232)
-    assert intr.fx == pytest.approx(517.3 / 2) and intr.cx == pytest.approx((318.6 + 0.5) / 2 - 0.5 - 4)
+    # undistorted onto a pinhole camera zoomed so that no output pixel falls outside the sensor (fr1: ~5 % tighter)
+    assert 517.3 / 2 < intr.fx < 1.15 * 517.3 / 2
+    raw = TUMSequence(REAL, start=10, end=40, stride=3, resize=(320, 240), crop_edge=4)
+    assert raw.intrinsics.fx == pytest.approx(517.3 / 2) and raw.intrinsics.cx == pytest.approx((318.6 + 0.5) / 2 - 0.5 - 4)
     f = seq[2]
     assert f.rgb.shape == (232, 312, 3) and f.depth.shape == (232, 312)
     assert f.depth.max() <= 1.5 and f.intrinsics == intr and f.index == 2
@@ -81,6 +84,7 @@ def test_real_tum_options_and_undistort():
     a = TUMSequence(REAL, end=1)[0]
     b = TUMSequence(REAL, end=1, undistort=True)[0]
     assert np.abs(a.rgb - b.rgb).mean() > 0.01
+    assert (b.rgb.sum(-1) == 0).mean() < 1e-3  # no black (invalid) border
     vals = set(np.unique(b.depth[b.depth > 0]).tolist())
     assert vals <= set(np.unique(a.depth).tolist())
 

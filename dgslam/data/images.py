@@ -64,7 +64,10 @@ class FrameGeometry:
 
     Attributes:
         camera: the native camera (intrinsics at the file resolution, distortion).
-        undistort: undistort colour (bilinear) and depth (nearest) with ``camera.distortion``, keeping K.
+        undistort: undistort colour (bilinear) and depth (nearest) with ``camera.distortion`` onto a pinhole camera
+            zoomed so that every output pixel sees the sensor (OpenCV's optimal new camera matrix, alpha 0): no
+            invalid border, which the colour losses would otherwise read as black scene; :attr:`intrinsics` are
+            that camera's.
         resize: ``(width, height)`` pixels or None; colour by area/bilinear, depth by nearest neighbour.
         crop_edge: pixels cut from every border after resizing.
         depth_trunc: metres; depth beyond it set to 0; 0 = none.
@@ -88,10 +91,22 @@ class FrameGeometry:
         if self.depth_trunc < 0:
             raise ValueError(f"depth_trunc must be >= 0 metres, got {self.depth_trunc}")
 
+    def _undistorted(self) -> Optional[Intrinsics]:
+        """The native-size pinhole camera undistorted frames are mapped onto (None = no undistortion)."""
+        if not (self.undistort and self.camera.distorted):
+            return None
+        intr = self.camera.intrinsics
+        K = np.array([[intr.fx, 0, intr.cx], [0, intr.fy, intr.cy], [0, 0, 1]], np.float64)
+        dist = np.asarray(self.camera.distortion, np.float64)
+        size = (intr.width, intr.height)
+        newK, _ = cv2.getOptimalNewCameraMatrix(K, dist, size, 0.0, size, centerPrincipalPoint=False)
+        return Intrinsics(float(newK[0, 0]), float(newK[1, 1]), float(newK[0, 2]), float(newK[1, 2]), intr.width,
+                          intr.height)
+
     @property
     def intrinsics(self) -> Intrinsics:
         """Intrinsics of the frames this produces."""
-        intr = self.camera.intrinsics
+        intr = self._undistorted() or self.camera.intrinsics
         if self.resize is not None:
             intr = intr.scaled(*self.resize)
         return intr.cropped(self.crop_edge)
@@ -99,10 +114,12 @@ class FrameGeometry:
     def apply(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``rgb [H, W, 3]``, ``depth [H, W]`` at the native size -> the output frame's images."""
         intr = self.camera.intrinsics
-        if self.undistort and self.camera.distorted:
+        target = self._undistorted()
+        if target is not None:
             K = np.array([[intr.fx, 0, intr.cx], [0, intr.fy, intr.cy], [0, 0, 1]], np.float64)
             dist = np.asarray(self.camera.distortion, np.float64)
-            m1, m2 = cv2.initUndistortRectifyMap(K, dist, None, K, (intr.width, intr.height), cv2.CV_32FC1)
+            K1 = np.array([[target.fx, 0, target.cx], [0, target.fy, target.cy], [0, 0, 1]], np.float64)
+            m1, m2 = cv2.initUndistortRectifyMap(K, dist, None, K1, (intr.width, intr.height), cv2.CV_32FC1)
             rgb = cv2.remap(rgb, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
             depth = cv2.remap(depth, m1, m2, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT)
         if self.resize is not None and tuple(self.resize) != (intr.width, intr.height):
