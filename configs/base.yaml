@@ -118,12 +118,12 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
   global_ba_factors_per_keyframe: 16  # edge budget of the global BA per keyframe
 tracking:  # fine Gaussian tracking (dgslam.tracking), paper 3.3
   enabled: true  # fine tracking against the map; false = coarse pose only
-  iters: 20  # optimisation iterations per frame (paper: 20)
+  iters: 20  # adam solver: optimisation iterations per frame (paper: 20); gauss_newton uses gn_iters
   opacity_threshold: 0.9  # tau_track: accumulated opacity above which a pixel is reliable (paper eq. 8; the paper gives no value)
   w_color: 0.5  # lambda_1 of paper eq. 9 (colour L1 term)
   w_depth: 0.1  # lambda_2 of paper eq. 9 (depth L1 term, metres); the paper gives no value: 0.1, its mapping depth weight (at 1.0 the depth term pulls the pose on real Kinect frames: fr1/rpy 60 frames 4.47 cm, at 0.1 3.71 cm; BENCHMARKS.md)
-  lr_translation: 0.001  # Adam step size of the translation part of the left twist, metres
-  lr_rotation: 0.001  # Adam step size of the rotation part of the left twist, radians
+  lr_translation: 0.001  # adam solver: Adam step size of the translation part of the left twist, metres
+  lr_rotation: 0.001  # adam solver: Adam step size of the rotation part of the left twist, radians
   downscale: 1  # render at 1/downscale of the working resolution (speed)
   min_reliable_fraction: 0.1  # fewer reliable static pixels than this fraction of the image -> keep the coarse pose
   max_jump_translation: 0.05  # metres; refined pose further than this from the coarse pose -> failure, coarse pose kept

@@ -8,12 +8,12 @@ from typing import Literal
 @dataclass
 class TrackingConfig:
     enabled: bool = True  # fine tracking against the map; false = coarse pose only
-    iters: int = 20  # optimisation iterations per frame (paper: 20)
+    iters: int = 20  # adam solver: optimisation iterations per frame (paper: 20); gauss_newton uses gn_iters
     opacity_threshold: float = 0.9  # tau_track: accumulated opacity above which a pixel is reliable (paper eq. 8; the paper gives no value)
     w_color: float = 0.5  # lambda_1 of paper eq. 9 (colour L1 term)
     w_depth: float = 0.1  # lambda_2 of paper eq. 9 (depth L1 term, metres); the paper gives no value: 0.1, its mapping depth weight (at 1.0 the depth term pulls the pose on real Kinect frames: fr1/rpy 60 frames 4.47 cm, at 0.1 3.71 cm; BENCHMARKS.md)
-    lr_translation: float = 0.001  # Adam step size of the translation part of the left twist, metres
-    lr_rotation: float = 0.001  # Adam step size of the rotation part of the left twist, radians
+    lr_translation: float = 0.001  # adam solver: Adam step size of the translation part of the left twist, metres
+    lr_rotation: float = 0.001  # adam solver: Adam step size of the rotation part of the left twist, radians
     downscale: int = 1  # render at 1/downscale of the working resolution (speed)
     min_reliable_fraction: float = 0.1  # fewer reliable static pixels than this fraction of the image -> keep the coarse pose
     max_jump_translation: float = 0.05  # metres; refined pose further than this from the coarse pose -> failure, coarse pose kept
