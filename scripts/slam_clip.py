@@ -35,7 +35,7 @@ def main(argv=None) -> int:
     ap.add_argument("overrides", nargs="*", help="config overrides key.sub=value")
     ap.add_argument("--frames", type=int, default=60, help="first N frames (default 60)")
     ap.add_argument("--camera", default=None, help="fr1|fr2|fr3|FX,FY,CX,CY (default: from the path)")
-    args = ap.parse_args(argv)
+    args = ap.parse_intermixed_args(argv)
     cam = args.camera or camera_from_name(args.folder.resolve())
     if cam is None:
         ap.error(f"{args.folder}: cannot tell the camera from the path; pass --camera")
