@@ -87,3 +87,22 @@ def test_pose_jump_is_a_failure_and_keeps_the_coarse_pose(setup):
     assert res.failure and not res.refined and "jump" in res.reason
     assert torch.equal(res.pose_c2w, start)
     assert res.jump_translation > 1e-4 and math.isfinite(res.loss_best)
+
+
+@pytest.mark.parametrize("solver", ["adam", "gauss_newton"])
+def test_cost_of_the_last_frame_is_available_after_either_solver(setup, solver):
+    """The evidence fusion re-evaluates the tracked frame's cost at other poses: after either solver, ``cost`` at the
+    refined pose is the loss the solver reported there."""
+    rcfg, gmap, gt, rgb, depth = setup
+    start = se3_exp(torch.tensor([0.006, 0.0, 0.0, 0.0, 0.003, 0.0], dtype=torch.float64)) @ gt
+    tr = FineTracker(TrackingConfig(solver=solver, iters=15, exposure=False), rcfg, INTR, torch.device("cpu"))
+    res = tr.track(gmap, rgb, depth, torch.ones_like(depth, dtype=torch.bool), start)
+    assert res.refined
+    # (GN converges to ~1e-6 on this noise-free frame: float32 render noise, hence the absolute tolerance)
+    assert math.isclose(tr.cost(gmap, res.pose_c2w, (0.0, 0.0)), res.loss_best, rel_tol=1e-3, abs_tol=1e-5)
+    assert res.loss_start > 100 * 1e-5
+    assert tr.cost(gmap, start, (0.0, 0.0)) > res.loss_best
+    empty = tr.track(GaussianMap.empty(), rgb, depth, torch.ones_like(depth, dtype=torch.bool), start)
+    assert not empty.refined
+    with pytest.raises(RuntimeError, match="reliable mask"):
+        tr.cost(gmap, start, (0.0, 0.0))

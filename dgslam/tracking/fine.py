@@ -91,7 +91,7 @@ class FineTracker:
         self.intr = intr
         self.device = device
         self.depth_bias = 0.0  # metres; the map's rendered-minus-sensor depth at its last keyframe (measure_depth_bias)
-        self._last = None  # (rgb, depth, mask, depth_mask, bias) of the last Gauss-Newton track (for cost())
+        self._last = None  # (rgb, depth, mask, depth_mask, bias) of the last track that got a reliable mask (cost())
 
     def _reliable(self, alpha: Tensor, rendered_depth: Tensor, depth: Tensor, static: Tensor) -> Tensor:
         """``[h, w]`` bool: static, opaque enough (``tracking.opacity_threshold``, paper eq. 8) and, with
@@ -131,6 +131,7 @@ class FineTracker:
         (``tracking.exposure``; e.g. the last keyframe's), ignored by the Adam solver."""
         cfg = self.cfg
         coarse = pose_c2w.detach().to(torch.float64).cpu()
+        self._last = None
         if len(gmap) == 0:
             return self._fallback(coarse, "the map is empty", frame_index)
         if cfg.solver == "gauss_newton":
@@ -162,6 +163,7 @@ class FineTracker:
                         f"{cfg.min_reliable_fraction})", frame_index, reliable_fraction=frac,
                     )
                 depth_mask = mask & (depth > 0)
+                self._last = (rgb, depth, mask, depth_mask, bias)
             loss = tracking_loss(out.color, rdepth, rgb, depth, mask, depth_mask, cfg.w_color, cfg.w_depth)
             lf = float(loss.detach())
             if it == 0:
@@ -272,7 +274,10 @@ class FineTracker:
 
     @torch.no_grad()
     def cost(self, gmap: GaussianMap, pose_c2w: Tensor, exposure: tuple[float, float]) -> float:
-        """The Gauss-Newton cost of the frame last tracked (same pixels, bias) at another pose and exposure."""
+        """The cost (eq. 9 as :func:`weighted_l1`) of the frame last tracked (same pixels, bias) at another pose and
+        exposure; either solver. RuntimeError when that track stopped before it had a reliable mask."""
+        if self._last is None:
+            raise RuntimeError("FineTracker.cost: the last track() call had no reliable mask (map empty or too few pixels)")
         rgb, depth, mask, depth_mask, bias = self._last
         T = inverse(pose_c2w.to(torch.float64).cpu()).to(device=gmap.device, dtype=gmap.dtype)
         out = render_from_config(gmap, self.intr, T, self.render_cfg, detach_gaussians=True)
