@@ -29,6 +29,14 @@ class MapKeyframe:
     exposure: tuple[float, float] = (0.0, 0.0)
 
 
+def apply_exposure(color: Tensor, exposure: Tensor | None) -> Tensor:
+    """``color [3, h, w]`` (a render of the map) seen with the affine brightness ``exposure [2] = (a, b)``:
+    ``exp(a) color + b`` (None = unchanged). Differentiable in both."""
+    if exposure is None:
+        return color
+    return torch.exp(exposure[0]) * color + exposure[1]
+
+
 def downscale_intrinsics(intr: Intrinsics, factor: int) -> Intrinsics:
     """Intrinsics of an image shrunk by an integer ``factor`` (block averaging; pixel-centre convention)."""
     if factor == 1:

@@ -26,7 +26,7 @@ from dgslam.geometry.camera import Intrinsics
 from dgslam.geometry.se3 import inverse, orthonormalize, se3_exp
 from dgslam.mapping import adding, pruning, trust
 from dgslam.mapping.config import MappingConfig
-from dgslam.mapping.keyframe import MapKeyframe
+from dgslam.mapping.keyframe import MapKeyframe, apply_exposure
 from dgslam.mapping.losses import mapping_loss
 from dgslam.mapping.window import select_window
 from dgslam.render import render_from_config
@@ -89,10 +89,7 @@ class Mapper:
     def apply_exposure(self, frame_index: int, color: Tensor) -> Tensor:
         """``color [3, h, w]`` (a render) as keyframe ``frame_index`` saw it: ``exp(a) color + b``."""
         e = self._exposure.get(frame_index)
-        if e is None:
-            return color
-        e = e.to(color.device, color.dtype)
-        return torch.exp(e[0]) * color + e[1]
+        return apply_exposure(color, None if e is None else e.to(color.device, color.dtype))
 
     # ------------------------------------------------------------------ bookkeeping
     def __len__(self) -> int:
@@ -240,12 +237,8 @@ class Mapper:
                 kf = window[k % len(window)]
                 k += 1
                 out = self.render(kf.pose_c2w)
-                color = out.color
-                e = expo.get(kf.frame_index)
-                if e is not None:
-                    color = torch.exp(e[0]) * color + e[1]
                 l, _ = mapping_loss(
-                    color, out.depth, kf.rgb, kf.depth, kf.static, cfg.w_color, cfg.w_ssim, cfg.w_depth,
+                    apply_exposure(out.color, expo.get(kf.frame_index)), out.depth, kf.rgb, kf.depth, kf.static, cfg.w_color, cfg.w_ssim, cfg.w_depth,
                     cfg.ssim_window, cfg.ssim_sigma, weight=weights.get(kf.frame_index),
                 )
                 loss = l if loss is None else loss + l
@@ -286,17 +279,13 @@ class Mapper:
         for it in range(iters):
             kf = kfs[it % len(kfs)]
             f = kf.frame_index
-            if it % len(kfs) == 0 and cfg.trust:
+            if it % len(kfs) == 0 and cfg.trust:  # every pass; trust compares every pair, so it is left out beyond 8 keyframes
                 weights = self._trust_weights(kfs, expo) if len(kfs) <= 8 else {}
             opt.zero_grad(set_to_none=True)
             popt.zero_grad(set_to_none=True)
             T = T0[f] if f not in xi else se3_exp(xi[f] * scale) @ T0[f]
             out = render_from_config(self.gmap, self.intr, T, self.render_cfg)
-            color = out.color
-            e = expo.get(f)
-            if e is not None:
-                color = torch.exp(e[0]) * color + e[1]
-            loss, _ = mapping_loss(color, out.depth, kf.rgb, kf.depth, kf.static, cfg.w_color, cfg.w_ssim, cfg.w_depth,
+            loss, _ = mapping_loss(apply_exposure(out.color, expo.get(f)), out.depth, kf.rgb, kf.depth, kf.static, cfg.w_color, cfg.w_ssim, cfg.w_depth,
                                    cfg.ssim_window, cfg.ssim_sigma, weight=weights.get(f))
             loss.backward()
             opt.step()
@@ -319,10 +308,7 @@ class Mapper:
             return {}
         res = []
         for kf in window:
-            color = self.render(kf.pose_c2w).color
-            e = expo.get(kf.frame_index)
-            if e is not None:
-                color = torch.exp(e[0]) * color + e[1]
+            color = apply_exposure(self.render(kf.pose_c2w).color, expo.get(kf.frame_index))
             res.append(trust.colour_residual(color, kf.rgb, kf.static))
         cons = trust.consistency_weights(res, [kf.depth for kf in window], [kf.pose_c2w.to(self.device) for kf in window],
                                          self.intr, cfg.trust_sigma, cfg.recheck_depth_tolerance)

@@ -20,8 +20,8 @@ from typing import Sequence
 import torch
 import torch.nn.functional as F
 
-from dgslam.geometry.camera import Intrinsics, backproject, project
-from dgslam.geometry.se3 import inverse, transform_points
+from dgslam.geometry.camera import Intrinsics
+from dgslam.masks.depth_warp import relative_pose, warp_pixels
 
 Tensor = torch.Tensor
 
@@ -58,6 +58,8 @@ def consistency_weights(residuals: Sequence[Tensor], depths: Sequence[Tensor], p
             with that keyframe's sensor depth within this.
     """
     K = len(residuals)
+    if K < 2:  # no other view: no evidence against any pixel
+        return [torch.ones_like(r) for r in residuals]
     # each view's residual as the largest within its 3 x 3 neighbourhood: a point re-projected next to a residual edge
     # (rounding, small pose errors) is compared with the high side, so only a clear excess counts
     looked_up = [F.max_pool2d(torch.nan_to_num(r, nan=-1.0)[None, None], 3, 1, 1)[0, 0] for r in residuals]
@@ -66,13 +68,12 @@ def consistency_weights(residuals: Sequence[Tensor], depths: Sequence[Tensor], p
         r_k = residuals[k]
         H, W = r_k.shape
         others = []
-        pts = backproject(depths[k], intr)
-        pw = transform_points(poses_c2w[k].to(pts.dtype), pts.reshape(-1, 3))
-        for j in range(K):
-            if j == k:
-                continue
-            pc = transform_points(inverse(poses_c2w[j].to(pts.dtype)), pw)
-            uv, z = project(pc, intr)
+        js = [j for j in range(K) if j != k]
+        dt = depths[k].dtype
+        T_jk = relative_pose(poses_c2w[k].to(dt), torch.stack([poses_c2w[j].to(dt) for j in js]))
+        uvs, zs = warp_pixels(depths[k], T_jk, intr)  # every other keyframe at once
+        for n, j in enumerate(js):
+            uv, z = uvs[n].reshape(-1, 2), zs[n].reshape(-1)
             u = torch.round(uv[:, 0]).long()
             v = torch.round(uv[:, 1]).long()
             inside = (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
@@ -81,9 +82,6 @@ def consistency_weights(residuals: Sequence[Tensor], depths: Sequence[Tensor], p
             rj = looked_up[j][vc, uc]
             ok = inside & (depths[k].reshape(-1) > 0) & (dj > 0) & ((z - dj).abs() < depth_tolerance) & (rj >= 0)
             others.append(torch.where(ok, rj, torch.full_like(rj, float("nan"))))
-        if not others:
-            out.append(torch.ones_like(r_k))
-            continue
         ref = torch.nanmedian(torch.stack(others, 0), dim=0).values.reshape(H, W)
         excess = (r_k - ref).clamp_min(0.0)
         w = 1.0 / (1.0 + (excess / sigma) ** 2)

@@ -131,7 +131,6 @@ class DGSLAM:
         self.kf_age: dict[int, Tensor] = {}  # Frame.index -> [H, W] int64 label ages (MaskResult.age), for propagation
         self.keyframes: list[KeyframeInfo] = []
         self._pending = None  # mapping.defer_until_kept: (frame, rgb, depth, masks, coarse, tracking) of the newest keyframe
-        self.dropped_keyframes: list[int] = []  # admitted keyframes the front end dropped before they were mapped
         self.timing = {"frontend": 0.0, "masks": 0.0, "tracking": 0.0, "mapping": 0.0, "finish": 0.0}
 
     # ------------------------------------------------------------------ helpers
@@ -285,7 +284,6 @@ class DGSLAM:
             self.kf_order.remove(k)
             for d in (self.kf_depth, self.kf_pose, self.dynamic_masks, self.kf_age):
                 d.pop(k, None)
-            self.dropped_keyframes.append(k)
             return
         self._sync_frontend_poses()
         self._map(frame, rgb, depth, res, self.kf_pose[k], coarse, tracking)

@@ -12,7 +12,8 @@ from __future__ import annotations
 import torch
 
 from dgslam.geometry import se3
-from dgslam.geometry.camera import Intrinsics, backproject, project
+from dgslam.geometry.camera import Intrinsics
+from dgslam.masks.depth_warp import warp_pixels
 
 Tensor = torch.Tensor
 
@@ -26,9 +27,8 @@ def warp_depth(depth: Tensor, intr: Intrinsics, T_target_from_source: Tensor) ->
     """Forward-warp ``depth [H, W]`` (metres, 0 invalid) by a rigid motion of its camera -> ``[H, W]`` (z-buffered)."""
     H, W = depth.shape
     T = T_target_from_source.to(depth.device, torch.float64)
-    X = backproject(depth.to(torch.float64), intr).reshape(-1, 3)
-    Xc = X @ T[:3, :3].T + T[:3, 3]
-    uv, z = project(Xc, intr)
+    uv, z = warp_pixels(depth.to(torch.float64), T[None], intr)
+    uv, z = uv.reshape(-1, 2), z.reshape(-1)
     u = torch.round(uv[:, 0]).long()
     v = torch.round(uv[:, 1]).long()
     ok = (depth.reshape(-1) > 0) & (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)

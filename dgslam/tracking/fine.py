@@ -177,20 +177,27 @@ class FineTracker:
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
-        refined = orthonormalize(inverse(best_T.to(torch.float64).cpu()))  # the map's float32 off SO(3) otherwise
+        out = self._accept(coarse, best_T, frame_index, loss_start=loss_start, loss_best=best_loss, iters=it + 1,
+                           reliable_fraction=frac)
+        if out.refined and failure_reason:
+            log.warning("frame %d: fine tracking failure: %s; kept the best pose before it", frame_index, failure_reason)
+            out.reason, out.failure = failure_reason, True
+        return out
+
+    def _accept(self, coarse: Tensor, T_cw: Tensor, frame_index: int, **info) -> TrackingResult:
+        """The refined world-to-camera ``T_cw`` as the result, or the coarse-pose fallback (a failure) when it lies
+        further than ``tracking.max_jump_translation`` / ``max_jump_rotation`` from ``coarse``."""
+        cfg = self.cfg
+        refined = orthonormalize(inverse(T_cw.to(torch.float64).cpu()))  # the map's float32 off SO(3) otherwise
         rel = inverse(coarse) @ refined
         jt = float(rel[:3, 3].norm())
         jr = float(rotation_angle(rel[:3, :3]))
-        res = dict(loss_start=loss_start, loss_best=best_loss, iters=it + 1, reliable_fraction=frac,
-                   jump_translation=jt, jump_rotation=jr)
+        info.update(jump_translation=jt, jump_rotation=jr)
         if jt > cfg.max_jump_translation or jr > cfg.max_jump_rotation:
             reason = (f"pose jump {jt * 100:.1f} cm / {math.degrees(jr):.2f} deg beyond tracking.max_jump_translation="
                       f"{cfg.max_jump_translation} m / max_jump_rotation={cfg.max_jump_rotation} rad")
-            return self._fallback(coarse, reason, frame_index, failure=True, **res)
-        if failure_reason:
-            log.warning("frame %d: fine tracking failure: %s; kept the best pose before it", frame_index, failure_reason)
-            return TrackingResult(refined, True, failure_reason, True, **res)
-        return TrackingResult(refined, True, **res)
+            return self._fallback(coarse, reason, frame_index, failure=True, **info)
+        return TrackingResult(refined, True, **info)
 
     def _residuals(self, out, rgb: Tensor, depth: Tensor, mask: Tensor, depth_mask: Tensor, a: float, b: float,
                    bias: float) -> Residuals:
@@ -260,17 +267,8 @@ class FineTracker:
                 lam *= 10.0
                 if lam > 1e6:
                     break
-        refined = orthonormalize(inverse(T.to(torch.float64).cpu()))
-        rel = inverse(coarse) @ refined
-        jt = float(rel[:3, 3].norm())
-        jr = float(rotation_angle(rel[:3, :3]))
-        info = dict(loss_start=loss_start, loss_best=loss, iters=it + 1, reliable_fraction=frac,
-                    jump_translation=jt, jump_rotation=jr, exposure=(a, b), solver="gauss_newton")
-        if jt > cfg.max_jump_translation or jr > cfg.max_jump_rotation:
-            reason = (f"pose jump {jt * 100:.1f} cm / {math.degrees(jr):.2f} deg beyond tracking.max_jump_translation="
-                      f"{cfg.max_jump_translation} m / max_jump_rotation={cfg.max_jump_rotation} rad")
-            return self._fallback(coarse, reason, frame_index, failure=True, **info)
-        return TrackingResult(refined, True, **info)
+        return self._accept(coarse, T, frame_index, loss_start=loss_start, loss_best=loss, iters=it + 1,
+                            reliable_fraction=frac, exposure=(a, b), solver="gauss_newton")
 
     @torch.no_grad()
     def cost(self, gmap: GaussianMap, pose_c2w: Tensor, exposure: tuple[float, float]) -> float:
