@@ -224,3 +224,8 @@ output:  # what a run writes (dgslam.slam)
   keyframe_images: -1  # keyframes whose render/input/mask PNGs are written (evenly spread); -1 = all
   preview_images: 4  # side-by-side previews (render | input | mask) of this many keyframes
   log_level: INFO  # log file verbosity (DEBUG, INFO, WARNING)
+slam:  # how the loop runs on the cores (dgslam.slam.worker, dgslam.utils.threads); changes speed only, never results
+  pipelined: true  # map each keyframe in a worker thread while the front end goes on with the next frames (dgslam/slam/worker.py); the only waits are the data dependencies, so the result is identical to false (the sequential order)
+  tracking_threads: 0  # torch/OpenMP threads of the tracking thread (front end, masks, fine tracking); 0 = automatic (dgslam/utils/threads.py: half the usable cores, at least 1)
+  mapping_threads: 0  # torch/OpenMP threads of the mapping tasks (the worker thread, or the loop's thread when sequential); 0 = automatic (the cores the tracking thread leaves, at least 1)
+  prefetch_frames: 2  # frames loaded (decoded, undistorted) ahead in a reader thread while the current one is tracked; 0 = load in the loop

@@ -2,8 +2,9 @@
 """Benchmark DG-SLAM variants side by side (full, no_masks, coarse_only, fine_only) on synthetic presets and TUM folders.
 
 Each run is a separate `scripts/run_slam.py` process (so peak memory is per run); its run folder is kept under
---out. Rows: {variant, sequence, ate_rmse_m, acc_cm, comp_cm, comp_ratio, psnr, fps, peak_mb, frames, keyframes,
-timing_s, tracking} (recon fields null without ground-truth geometry; timing_s: seconds per stage, shown in the
+--out. Rows: {variant, sequence, ate_rmse_m, acc_cm, comp_cm, comp_ratio, psnr, fps, setup_s, peak_mb, frames,
+keyframes, timing_s, tracking} (fps: frames over the seconds of the loop and the final stage, one-time costs
+excluded; those, loading or generating the sequence and loading or building the renderer, are setup_s) (recon fields null without ground-truth geometry; timing_s: seconds per stage, shown in the
 table as milliseconds per frame). Working resolution: front end 320x240, map and fine tracking 160x120. TUM folders
 take configs/base.yaml, so distorted cameras (fr1/fr2) are undistorted (data.undistort, the default).
 
@@ -40,9 +41,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("output/bench_slam"), help="where the run folders go")
     ap.add_argument("--timeout", type=float, default=7200.0, help="seconds per run (default 7200)")
     ap.add_argument("--json", type=Path, default=None, help="write the rows as JSON here")
-    ap.add_argument("--threads", type=int, default=1,
-                    help="CPU threads per run (OMP/MKL; default 1: on a shared 2-core machine two OpenMP threads "
-                         "busy-wait and run about 10x slower than one)")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="OMP/MKL threads of each run's environment (default: unset; the run's slam.tracking_threads "
+                         "and slam.mapping_threads decide, dgslam/utils/threads.py)")
     args = ap.parse_args(argv)
 
     variants = [v for v in args.variants.split(",") if v]

@@ -12,5 +12,7 @@ pip_q() { .venv/bin/python -m pip install -q --disable-pip-version-check "$@" 2>
 .venv/bin/python -c "import torch" 2>/dev/null || pip_q "torch==${DGSLAM_TORCH:-2.13.0}"
 extra=""
 [ "${1:-}" = "test" ] && extra="[test]"
-pip_q -e ".${extra}"
+# --no-build-isolation: setup.py compiles the CPU rasterizer against the torch installed above (a build in an
+# isolated environment would have no torch, and would skip it: the kernel is then built just in time on first use)
+pip_q --no-build-isolation -e ".${extra}"
 .venv/bin/python -c "import dgslam, torch; print('dgslam', dgslam.__version__, 'torch', torch.__version__)"

@@ -1,13 +1,22 @@
-"""Build, load and call the C++/OpenMP rasterizer kernel (``dgslam/render/csrc/rasterize_cpu.cpp``).
+"""Load and call the C++/OpenMP rasterizer kernel (``dgslam/render/csrc/rasterize_cpu.cpp``).
 
-The extension is compiled on first use with :func:`torch.utils.cpp_extension.load` into
-``$DGSLAM_EXT_DIR`` or ``~/.cache/dgslam/torch_extensions`` (rebuilt only when the source changes). If no compiler
-is available or the build fails, :func:`cpu_kernel_available` returns ``False`` after ONE warning and
-:func:`dgslam.render.rasterize.rasterize` falls back to the pure-torch backend.
+Where the compiled kernel comes from, in order (:func:`kernel_origin` says which one a process uses):
+
+1. ``installed``: the extension ``dgslam.render._rasterize_cpu`` built when the package was installed
+   (``setup.py``; ``scripts/setup.sh`` runs ``pip install --no-build-isolation -e .``), used when it was built from
+   the current source (its ``source_sha256`` matches the file; a stale build is skipped with a warning);
+2. ``jit``: compiled on first use with :func:`torch.utils.cpp_extension.load` into ``$DGSLAM_EXT_DIR`` or
+   ``~/.cache/dgslam/torch_extensions`` (rebuilt only when the source changes; about 40 s the first time);
+3. ``none``: no compiler or the build failed: :func:`cpu_kernel_available` returns ``False`` after ONE warning and
+   :func:`dgslam.render.rasterize.rasterize` falls back to the pure-torch backend.
+
+``DGSLAM_KERNEL=jit`` skips the installed build (``installed`` refuses the just-in-time fallback).
 """
 from __future__ import annotations
 
 import functools
+import hashlib
+import importlib
 import os
 import platform
 import warnings
@@ -38,9 +47,62 @@ def _cflags() -> list[str]:
     return flags
 
 
+INSTALLED_MODULE = "dgslam.render._rasterize_cpu"
+
+
+def source_sha256() -> str:
+    """SHA-256 of the kernel source (what an installed build must have been made from)."""
+    return hashlib.sha256(_SRC.read_bytes()).hexdigest()
+
+
+def _installed():
+    """The install-time build, or ``None`` when there is none or it is stale (one warning)."""
+    try:
+        mod = importlib.import_module(INSTALLED_MODULE)
+    except ImportError:
+        return None
+    built = getattr(mod, "source_sha256", "")
+    if _SRC.exists() and built != source_sha256():
+        warnings.warn(
+            f"dgslam: the installed CPU rasterizer ({mod.__file__}) was built from another version of {_SRC.name}; "
+            "building it just in time instead (re-run `bash scripts/setup.sh` or "
+            "`pip install --no-build-isolation -e .` to rebuild it at install time)",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return None
+    return mod
+
+
 @functools.lru_cache(maxsize=None)
+def _load():
+    """``(module or None, origin)``; see the module docstring."""
+    mode = os.environ.get("DGSLAM_KERNEL", "auto")
+    if mode not in ("auto", "installed", "jit"):
+        raise ValueError(f"DGSLAM_KERNEL={mode!r}: expected auto, installed or jit")
+    if mode != "jit":
+        mod = _installed()
+        if mod is not None:
+            return mod, "installed"
+        if mode == "installed":
+            raise RuntimeError(f"DGSLAM_KERNEL=installed but {INSTALLED_MODULE} is missing or stale; "
+                               "run `pip install --no-build-isolation -e .`")
+    mod = _jit()
+    return mod, ("none" if mod is None else "jit")
+
+
 def load_kernel():
     """The compiled extension module, or ``None`` (after one warning) when it cannot be built."""
+    return _load()[0]
+
+
+def kernel_origin() -> str:
+    """``installed``, ``jit`` or ``none``: where this process's CPU kernel comes from (loads it)."""
+    return _load()[1]
+
+
+def _jit():
+    """Compile (or reuse the cached build of) the kernel with torch's just-in-time extension loader."""
     try:
         from torch.utils import cpp_extension
 

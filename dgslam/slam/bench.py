@@ -25,7 +25,7 @@ VARIANTS: dict[str, list[str]] = {
     "coarse_only": ["tracking.enabled=false"],
     "fine_only": ["frontend.enabled=false"],
 }
-SLAM_SECTIONS = ("seed", "device", "data", "masks", "frontend", "tracking", "mapping", "render", "eval", "output")
+SLAM_SECTIONS = ("seed", "device", "data", "masks", "frontend", "tracking", "mapping", "render", "eval", "output", "slam")
 ROOT = Path(__file__).resolve().parents[2]
 # the working resolution of every benchmark run (as configs/synthetic_slam/synthetic.yaml): front end at 320x240,
 # Gaussian map and fine tracking at 160x120
@@ -91,7 +91,7 @@ def run_one(variant: str, sequence: str, config: Path, overrides: list[str], out
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=env)
     wall = time.perf_counter() - t0
     row = {"variant": variant, "sequence": sequence, "ate_rmse_m": None, "acc_cm": None, "comp_cm": None,
-           "comp_ratio": None, "psnr": None, "fps": None, "peak_mb": None, "frames": None, "wall_s": wall,
+           "comp_ratio": None, "psnr": None, "fps": None, "setup_s": None, "peak_mb": None, "frames": None, "wall_s": wall,
            "threads": threads,
            "out": str(out), "command": " ".join(cmd)}
     mpath = out / "metrics.json"
@@ -99,7 +99,7 @@ def run_one(variant: str, sequence: str, config: Path, overrides: list[str], out
         m = json.loads(mpath.read_text())
         rec = m.get("recon") or {}
         row.update(ate_rmse_m=m.get("ate_rmse_m"), acc_cm=rec.get("acc_cm"), comp_cm=rec.get("comp_cm"),
-                   comp_ratio=rec.get("comp_ratio"), psnr=m.get("psnr"), fps=m.get("fps"), peak_mb=m.get("peak_mb"),
+                   comp_ratio=rec.get("comp_ratio"), psnr=m.get("psnr"), fps=m.get("fps"), setup_s=m.get("setup_s"), peak_mb=m.get("peak_mb"),
                    frames=m.get("frames"), keyframes=m.get("keyframes"), status=m.get("status"),
                    timing_s=m.get("timing_s"), tracking=m.get("tracking"))
     if proc.returncode != 0:
@@ -113,19 +113,21 @@ def fmt(v, spec):
 
 
 def stage_ms(row: dict) -> str:
-    """``front / mask / fine / map / finish`` milliseconds per frame of a row (``-`` without timing)."""
+    """``front / mask / fine / map (wait) / finish`` milliseconds per frame of a row (``-`` without timing); ``map`` is
+    the mapping work (in the worker thread when pipelined), ``wait`` the time the loop waited for it."""
     t, n = row.get("timing_s") or {}, row.get("frames")
     if not t or not n:
         return "-"
-    return " / ".join(f"{1000 * t.get(k, 0.0) / n:.0f}" for k in ("frontend", "masks", "tracking", "mapping", "finish"))
+    ms = {k: f"{1000 * t.get(k, 0.0) / n:.0f}" for k in ("frontend", "masks", "tracking", "mapping", "finish", "mapping_wait")}
+    return f"{ms['frontend']} / {ms['masks']} / {ms['tracking']} / {ms['mapping']} ({ms['mapping_wait']}) / {ms['finish']}"
 
 
 def table(rows: list[dict]) -> str:
     """Markdown table with, per sequence, each variant's ATE as a ratio to ``full``."""
     full = {r["sequence"]: r["ate_rmse_m"] for r in rows if r["variant"] == "full"}
     head = ("| variant | sequence | frames | ATE RMSE (cm) | ATE / full | acc (cm) | comp (cm) | comp ratio (%) | "
-            "PSNR (dB) | fps | peak MB | kf | front / mask / fine / map / finish ms per frame |")
-    lines = [head, "|" + "---|" * 13]
+            "PSNR (dB) | fps | setup s | peak MB | kf | front / mask / fine / map (wait) / finish ms per frame |")
+    lines = [head, "|" + "---|" * 14]
     for r in rows:
         f = full.get(r["sequence"])
         ratio = r["ate_rmse_m"] / f if (f and r["ate_rmse_m"] is not None) else None
@@ -133,7 +135,7 @@ def table(rows: list[dict]) -> str:
             f"| {r['variant']} | {r['sequence']} | {fmt(r['frames'], 'd')} | "
             f"{fmt(None if r['ate_rmse_m'] is None else r['ate_rmse_m'] * 100, '.2f')} | {fmt(ratio, '.2f')} | "
             f"{fmt(r['acc_cm'], '.2f')} | {fmt(r['comp_cm'], '.2f')} | {fmt(r['comp_ratio'], '.1f')} | "
-            f"{fmt(r['psnr'], '.2f')} | {fmt(r['fps'], '.2f')} | {fmt(r['peak_mb'], '.0f')} | "
+            f"{fmt(r['psnr'], '.2f')} | {fmt(r['fps'], '.2f')} | {fmt(r.get('setup_s'), '.1f')} | {fmt(r['peak_mb'], '.0f')} | "
             f"{fmt(r.get('keyframes'), 'd')} | {stage_ms(r)} |"
         )
     return "\n".join(lines)

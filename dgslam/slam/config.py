@@ -17,6 +17,14 @@ from dgslam.tracking.config import TrackingConfig
 
 
 @dataclass
+class PipelineConfig:
+    pipelined: bool = True  # map each keyframe in a worker thread while the front end goes on with the next frames (dgslam/slam/worker.py); the only waits are the data dependencies, so the result is identical to false (the sequential order)
+    tracking_threads: int = 0  # torch/OpenMP threads of the tracking thread (front end, masks, fine tracking); 0 = automatic (dgslam/utils/threads.py: half the usable cores, at least 1)
+    mapping_threads: int = 0  # torch/OpenMP threads of the mapping tasks (the worker thread, or the loop's thread when sequential); 0 = automatic (the cores the tracking thread leaves, at least 1)
+    prefetch_frames: int = 2  # frames loaded (decoded, undistorted) ahead in a reader thread while the current one is tracked; 0 = load in the loop
+
+
+@dataclass
 class SLAMConfig:
     seed: int = 0  # seed of every random choice in the pipeline
     device: Literal["auto", "cpu", "cuda"] = "auto"  # torch device; auto = cuda when available
@@ -28,6 +36,7 @@ class SLAMConfig:
     render: RenderConfig = field(default_factory=RenderConfig)  # the rasterizer (dgslam.render)
     eval: EvalConfig = field(default_factory=EvalConfig)  # evaluation after the run (dgslam.eval)
     output: OutputConfig = field(default_factory=OutputConfig)  # what a run writes (dgslam.slam)
+    slam: PipelineConfig = field(default_factory=PipelineConfig)  # how the loop runs on the cores (dgslam.slam.worker, dgslam.utils.threads); changes speed only, never results
 
 
 def load_slam_config(path: str | os.PathLike | None, overrides: Iterable[str] = ()) -> SLAMConfig:

@@ -89,7 +89,7 @@ class RunWriter:
         if every > 0 and n % every == 0:
             t, P = slam.current_trajectory()
             self.write_trajectory(t, P)
-            self.write_metrics(frames=n, keyframes=len(slam.kf_order), num_gaussians=len(slam.mapper), partial=True)
+            self.write_metrics(frames=n, keyframes=len(slam.kf_order), num_gaussians=slam.map_size, partial=True)
 
     def failed(self, slam, exc: BaseException) -> None:
         """Write what was done before ``exc``: the online trajectory, the map so far, the error."""

@@ -20,6 +20,13 @@ pose.
 Without the front end (``frontend.enabled: false``) every frame is fine-tracked from a constant-velocity start and
 every ``tracking.keyframe_every``-th frame is mapped.
 
+Pipelining (``slam.pipelined``, dgslam/slam/worker.py): every change to the map (mapping a keyframe, a keyframe's
+new pose or re-judged static mask) is a task of the mapping worker, run in submission order in a background thread;
+the loop waits for the worker only where it reads the map: fine tracking of the next keyframe (and, without the
+front end, of every frame), the end of the run, a failure. So on two cores the front end, the motion masks and the
+loading of frames run while the previous keyframe is mapped, and the map goes through the same states as in the
+sequential order (``slam.pipelined: false``, the tasks run at once): identical results.
+
 The entry point takes :class:`dgslam.data.Frame` records, which carry no ground truth (structurally: the field does
 not exist), so nothing here can see it. Deterministic for a config and seed (no sampling depends on timing).
 """
@@ -44,7 +51,9 @@ from dgslam.masks import MotionMaskGenerator
 from dgslam.slam.coarse import ConstantVelocity
 from dgslam.slam.retime import body_velocity, retime_depth
 from dgslam.slam.config import SLAMConfig
+from dgslam.slam.worker import MappingWorker
 from dgslam.tracking.fine import FineTracker, TrackingResult
+from dgslam.utils.threads import set_torch_threads, thread_plan
 
 Tensor = torch.Tensor
 log = logging.getLogger("dgslam.slam")
@@ -131,7 +140,12 @@ class DGSLAM:
         self.kf_age: dict[int, Tensor] = {}  # Frame.index -> [H, W] int64 label ages (MaskResult.age), for propagation
         self.keyframes: list[KeyframeInfo] = []
         self._pending = None  # mapping.defer_until_kept: (frame, rgb, depth, masks, coarse, tracking) of the newest keyframe
-        self.timing = {"frontend": 0.0, "masks": 0.0, "tracking": 0.0, "mapping": 0.0, "finish": 0.0}
+        self.timing = {"frontend": 0.0, "masks": 0.0, "tracking": 0.0, "mapping": 0.0, "finish": 0.0, "mapping_wait": 0.0}
+        # threads (dgslam/utils/threads.py): this thread tracks, the worker (or this thread, sequential) maps
+        self.threads = thread_plan(cfg.slam.tracking_threads, cfg.slam.mapping_threads)
+        set_torch_threads(self.threads.tracking)
+        self.worker = MappingWorker(cfg.slam.pipelined, self.threads.mapping)
+        self.map_size = 0  # Gaussians after the last finished mapping task (readable while the worker runs)
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -152,6 +166,17 @@ class DGSLAM:
         if self.frontend is not None and idx in self._frontend_keyframes():
             return torch.as_tensor(self.frontend.keyframe_pose(idx)).to(torch.float64).cpu()
         return self.kf_pose[idx]
+
+    def _wait_for_map(self) -> int:
+        """Block until the worker has run every submitted task (the map is then current); the number of Gaussians."""
+        t0 = time.perf_counter()
+        self.worker.wait()
+        self.timing["mapping_wait"] += time.perf_counter() - t0
+        return len(self.mapper)
+
+    def close(self, wait: bool = True) -> None:
+        """Stop the mapping worker (after its queued tasks when ``wait``, else after the running one only)."""
+        self.worker.close(wait=wait)
 
     def _frontend_keyframes(self) -> set[int]:
         return set(int(k) for k in self.frontend.keyframe_ids())
@@ -241,7 +266,7 @@ class DGSLAM:
         res = holder["mask"]
         coarse = pose.clone()
         tracking = None
-        if self.cfg.tracking.enabled and len(self.mapper) > 0:
+        if self.cfg.tracking.enabled and self._wait_for_map() > 0:
             tracking = self._fine(frame.index, rgb, depth, ~res.fused, pose)
             if tracking.refined and self.cfg.tracking.fusion == "evidence":
                 self._fuse(frame.index, coarse, tracking)
@@ -267,10 +292,17 @@ class DGSLAM:
     def _sync_frontend_poses(self) -> None:
         """Earlier keyframes still in the front end's window may have moved in its BA: map with their latest poses."""
         live = self._frontend_keyframes()
+        moved = {}
         for k in self.kf_order:
             if k in live:
                 self.kf_pose[k] = torch.as_tensor(self.frontend.keyframe_pose(k)).to(torch.float64).cpu()
-                self.mapper.update_pose(k, self.kf_pose[k])
+                moved[k] = self.kf_pose[k]
+        if moved:
+            self.worker.submit(self._update_poses_task, moved, name="update keyframe poses")
+
+    def _update_poses_task(self, poses: dict[int, Tensor]) -> None:
+        for k, P in poses.items():
+            self.mapper.update_pose(k, P)
 
     def _settle_pending(self) -> None:
         """``mapping.defer_until_kept``: map the pending keyframe if the front end kept it, else forget it (its pose
@@ -293,7 +325,7 @@ class DGSLAM:
         pose = coarse
         res = self._motion_mask(depth, coarse, sem)
         tracking = None
-        if self.cfg.tracking.enabled and len(self.mapper) > 0:
+        if self.cfg.tracking.enabled and self._wait_for_map() > 0:
             tracking = self._fine(frame.index, rgb, depth, ~res.fused, coarse)
             pose = tracking.pose_c2w
         self.cv.update(pose)
@@ -361,7 +393,8 @@ class DGSLAM:
             self.kf_age[p] = torch.where((old >= 0) & ((res.age < 0) | (old < res.age)), old, res.age)
             if p in live:
                 self.frontend.set_static_mask(p, ~grown)
-            self.mapper.update_static(p, downscale_static(~grown, self.cfg.mapping.downscale))
+            self.worker.submit(self.mapper.update_static, p, downscale_static(~grown, self.cfg.mapping.downscale),
+                               name=f"update static mask of keyframe {p}")
         self.timing["masks"] += time.perf_counter() - t0
 
     def _register(self, frame, depth: Tensor, masks, pose: Tensor) -> None:
@@ -380,21 +413,24 @@ class DGSLAM:
             self.kf_age.pop(p, None)
 
     def _map(self, frame, rgb, depth, masks, pose, coarse, tracking) -> None:
-        """Map a registered keyframe with its latest motion mask (re-judged since it was registered)."""
-        k = frame.index
-        dynamic = self.dynamic_masks[k]
+        """Map a registered keyframe with its latest motion mask (re-judged since it was registered): a worker task
+        (its inputs are taken now; later mask or pose changes are tasks queued behind it)."""
+        self.worker.submit(self._map_task, frame.index, float(frame.timestamp), rgb, depth, self.dynamic_masks[frame.index],
+                           pose, coarse, tracking, name=f"map keyframe {frame.index}")
+
+    def _map_task(self, k: int, timestamp: float, rgb: Tensor, depth: Tensor, dynamic: Tensor, pose: Tensor,
+                  coarse: Tensor, tracking: Optional[TrackingResult]) -> None:
+        """Mapping of keyframe ``k`` and the map's depth bias there (the worker's side of :meth:`_map`)."""
         t0 = time.perf_counter()
         r, d, s = downscale_images(rgb, depth, ~dynamic, self.cfg.mapping.downscale)
         exposure = tracking.exposure if (tracking is not None and tracking.refined) else self._last_exposure()
         stats = self.mapper.map_keyframe(MapKeyframe(k, r, d, s, pose, exposure=exposure))
-        self.timing["mapping"] += time.perf_counter() - t0
         if self.cfg.tracking.enabled and self.cfg.tracking.depth_bias_correction:
-            t1 = time.perf_counter()
             _, dt_, st_ = downscale_images(rgb, depth, ~dynamic, self.cfg.tracking.downscale)
             self.tracker.depth_bias = self.tracker.measure_depth_bias(self.mapper.gmap, dt_, st_, pose)
-            self.timing["tracking"] += time.perf_counter() - t1
-        self.keyframes.append(KeyframeInfo(k, float(frame.timestamp), coarse, tracking, stats,
-                                           float(dynamic.float().mean())))
+        self.keyframes.append(KeyframeInfo(k, timestamp, coarse, tracking, stats, float(dynamic.float().mean())))
+        self.map_size = len(self.mapper)
+        self.timing["mapping"] += time.perf_counter() - t0
 
     def _last_exposure(self) -> tuple[float, float]:
         """The affine brightness ``(a, b)`` of the last mapped keyframe (the start of the next frame's)."""
@@ -410,6 +446,7 @@ class DGSLAM:
             ids = [k for k in self.kf_order if k in set(int(i) for i in self.frontend.all_keyframe_ids())]
         else:
             ids = list(self.kf_order)
+        self._wait_for_map()
         poses = self.mapper.refine_jointly(ids, m.final_refine_iters, m.final_refine_lr_translation,
                                            m.final_refine_lr_rotation)
         for k, P in poses.items():
@@ -438,6 +475,7 @@ class DGSLAM:
         if self._pending is not None:  # the newest keyframe: kept (nothing after it can make it redundant)
             self._settle_pending()
         t0 = time.perf_counter()
+        self._wait_for_map()
         if self.frontend is not None:
             self.frontend.global_ba()
         if self.cfg.mapping.final_refine_iters > 0:
@@ -456,6 +494,8 @@ class DGSLAM:
                 raise RuntimeError(f"the front end's finalize() gave {poses.shape}, expected ({self.num_frames}, 4, 4)")
         else:
             poses = torch.stack(self.online_poses).numpy()
+        self._wait_for_map()
+        self.close()
         self.timing["finish"] += time.perf_counter() - t0
         kf_idx = [self.position[k] for k in self.kf_order]
         return SLAMResult(
@@ -474,8 +514,11 @@ def run_pipeline(frames: Iterable[Frame], intrinsics: Intrinsics, cfg: SLAMConfi
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed % (2**32))
     slam = DGSLAM(cfg, intrinsics, device, semantic, **kw)
-    for frame in frames:
-        slam.step(frame)
-        if on_frame is not None:
-            on_frame(slam)
-    return slam.finish()
+    try:
+        for frame in frames:
+            slam.step(frame)
+            if on_frame is not None:
+                on_frame(slam)
+        return slam.finish()
+    finally:
+        slam.close(wait=False)

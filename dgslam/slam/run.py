@@ -71,33 +71,45 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
     from dgslam.data import load_sequence
     from dgslam.masks.semantic import make_semantic_provider
 
+    from dgslam.slam.prefetch import prefetch
+
     device = resolve_device(cfg.device)
+    t_setup = time.perf_counter()
     seq = load_sequence(cfg.data) if sequence is None else sequence
+    setup = {"sequence_s": time.perf_counter() - t_setup}
     writer = RunWriter(cfg.output.dir, cfg)
     slam = None
     try:
+        t1 = time.perf_counter()
         semantic = FrameAlignedSemantic(make_semantic_provider(cfg.masks.semantic, seq.path), getattr(seq, "geometry", None))
         torch.manual_seed(cfg.seed)
         np.random.seed(cfg.seed % (2**32))
         slam = DGSLAM(cfg, seq.intrinsics, device, semantic, frontend_factory=frontend_factory)
+        setup["models_s"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        setup["kernel"] = warm_up_renderer(cfg, device)
+        setup["kernel_s"] = time.perf_counter() - t1
         writer.write_metrics(sequence=str(seq.path), frames_total=len(seq), device=str(device),
                              resolution=[slam.intr.width, slam.intr.height],
-                             map_resolution=[slam.mapper.intr.width, slam.mapper.intr.height])
+                             map_resolution=[slam.mapper.intr.width, slam.mapper.intr.height],
+                             setup_s=time.perf_counter() - t_setup, setup=setup,
+                             threads={"pipelined": cfg.slam.pipelined, "tracking": slam.threads.tracking,
+                                      "mapping": slam.threads.mapping})
         bar = None
         if progress:
             from tqdm import tqdm
 
             bar = tqdm(total=len(seq), unit="frame", desc="DG-SLAM", dynamic_ncols=True)
         t0 = time.perf_counter()
-        for frame in frames_only(seq):
+        for frame in prefetch(frames_only(seq), cfg.slam.prefetch_frames):
             slam.step(frame)
             writer.progress(slam)
             if bar is not None:
                 el = time.perf_counter() - t0
                 bar.set_postfix(fps=f"{slam.num_frames / max(el, 1e-9):.2f}", kf=len(slam.kf_order),
-                                gaussians=len(slam.mapper), refresh=False)
+                                gaussians=slam.map_size, refresh=False)
                 bar.update(1)
-        result = slam.finish(frames_only(seq))
+        result = slam.finish(prefetch(frames_only(seq), cfg.slam.prefetch_frames))
         loop_s = time.perf_counter() - t0
         if bar is not None:
             bar.close()
@@ -106,10 +118,28 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
         writer.write_metrics(status="done")
         return writer.metrics
     except BaseException as e:
+        if slam is not None:
+            slam.close(wait=False)  # the running mapping task ends, the queued ones are dropped: the map is stable
         writer.failed(slam, e)
         raise
     finally:
+        if slam is not None:
+            slam.close(wait=False)
         writer.close()
+
+
+def warm_up_renderer(cfg: SLAMConfig, device: torch.device) -> str:
+    """Load (or build just in time) the renderer the run will use, before the clock of the loop starts: a one-time
+    cost, reported as ``setup_s``. Returns where the CPU kernel came from (``installed``, ``jit``, ``none``) or the
+    backend's name."""
+    from dgslam.render.render import resolve_backend
+
+    used = resolve_backend(cfg.render.backend, device)
+    if used != "cpu":
+        return used
+    from dgslam.render.cpu_kernel import kernel_origin
+
+    return kernel_origin()
 
 
 class FrameAlignedSemantic:

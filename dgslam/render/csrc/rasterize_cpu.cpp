@@ -523,7 +523,15 @@ std::vector<torch::Tensor> backward(torch::Tensor means, torch::Tensor conics, t
   return {gm, gq, gcol, go, gz};
 }
 
+#ifndef DGSLAM_SOURCE_SHA256
+#define DGSLAM_SOURCE_SHA256 ""  // the just-in-time build (cpu_kernel.py) checks its own sources
+#endif
+
+// The GIL is released while a kernel runs, so a mapping worker thread and the tracking thread render at once.
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
-  m.def("forward", &forward, "tile-based Gaussian rasterizer forward (CPU, float32)");
-  m.def("backward", &backward, "tile-based Gaussian rasterizer backward (CPU, float32)");
+  m.def("forward", &forward, "tile-based Gaussian rasterizer forward (CPU, float32)",
+        py::call_guard<py::gil_scoped_release>());
+  m.def("backward", &backward, "tile-based Gaussian rasterizer backward (CPU, float32)",
+        py::call_guard<py::gil_scoped_release>());
+  m.attr("source_sha256") = DGSLAM_SOURCE_SHA256;
 }
