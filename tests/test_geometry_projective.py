@@ -139,3 +139,20 @@ def test_orthonormalize_stops_constant_velocity_drift():
     R = se3.so3_exp(torch.tensor([0.3, -0.2, 1.0], dtype=torch.float64))
     P = se3.make_pose(R, torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64))
     assert torch.allclose(se3.orthonormalize(P), P, atol=1e-14)
+
+
+def test_closed_form_reprojection_jacobians_equal_the_chain_rule_products():
+    """reproject's written-out Jacobians against the products of the separately tested factors."""
+    gen = torch.Generator().manual_seed(5)
+    G = _random_poses(4, gen, 0.2)
+    d = torch.rand(4, 12, 16, generator=gen, dtype=torch.float64) * 0.8 + 0.1
+    ii, jj = torch.tensor([0, 1, 2, 3, 0]), torch.tensor([1, 2, 3, 0, 3])
+    rep = reproject(G, d, INTR, ii, jj, jacobians=True)
+    Gij = G[jj] @ se3.inverse(G[ii])
+    X = backproject_inverse_depth(cell_grid(12, 16, d.dtype, d.device).expand(5, 12, 16, 2), d[ii], INTR)
+    Xj = torch.einsum("eab,ehwb->ehwa", Gij, X)
+    Jp = project_homogeneous_jacobian(Xj, INTR)
+    Jj = Jp @ action_jacobian_homogeneous(Xj)
+    torch.testing.assert_close(rep.Jj, Jj)
+    torch.testing.assert_close(rep.Ji, -(Jj @ se3.adjoint(Gij)[:, None, None]))
+    torch.testing.assert_close(rep.Jd, (Jp @ Gij[:, None, None, :, 3:4])[..., 0])

@@ -148,9 +148,19 @@ def assemble(
 
 
 def _scatter_sum(values: Tensor, index: Tensor, n: int) -> Tensor:
-    """``out[k] = sum of values[index == k]``: ``values [R, ...]``, ``index [R]`` -> ``[n, ...]`` (a one-hot matmul)."""
-    onehot = (index[None, :] == torch.arange(n, device=index.device)[:, None]).to(values.dtype)
-    return (onehot @ values.reshape(values.shape[0], -1)).reshape((n,) + values.shape[1:])
+    """``out[k] = sum of values[index == k]``: ``values [R, ...]``, ``index [R]`` -> ``[n, ...]``.
+
+    On the CPU an ``index_add_`` (sequential, so deterministic; O(R) where the one-hot product is O(n R) and took
+    most of a window BA's assembly: BENCHMARKS.md "Speed"); elsewhere a one-hot matrix product (GPU scatters use
+    atomics, whose order varies from run to run).
+    """
+    flat = values.reshape(values.shape[0], -1)
+    if values.device.type == "cpu":
+        out = torch.zeros(n, flat.shape[1], dtype=values.dtype, device=values.device).index_add_(0, index, flat)
+    else:
+        onehot = (index[None, :] == torch.arange(n, device=index.device)[:, None]).to(values.dtype)
+        out = onehot @ flat
+    return out.reshape((n,) + values.shape[1:])
 
 
 def damp_pose_block(B: Tensor, lm: float, ep: float) -> Tensor:

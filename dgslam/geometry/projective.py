@@ -142,14 +142,31 @@ def reproject(
     valid = (d > 0) & (depth_j > min_depth) & (1.0 / dz > min_depth)
     out = Reprojection(coords=coords, valid=valid, depth_j=depth_j)
     if jacobians:
-        Jp = project_homogeneous_jacobian(Xj, intr)  # [E, h, w, 2, 4]
-        Ja = action_jacobian_homogeneous(Xj)  # [E, h, w, 4, 6]
-        Jj = Jp @ Ja
-        Ad = se3.adjoint(Gij)[:, None, None]  # [E, 1, 1, 6, 6]
-        Ji = -(Jj @ Ad)
-        Jd = (Jp @ Gij[:, None, None, :, 3:4])[..., 0]  # d Xj / d d = G_ij[:, 3]
-        out.Ji, out.Jj, out.Jd = Ji, Jj, Jd
+        out.Ji, out.Jj, out.Jd = _reprojection_jacobians(Xj, Gij, intr)
     return out
+
+
+def _reprojection_jacobians(Xj: Tensor, Gij: Tensor, intr: Intrinsics, eps: float = 1e-6) -> tuple[Tensor, Tensor, Tensor]:
+    """Ji, Jj ``[E, h, w, 2, 6]`` and Jd ``[E, h, w, 2]`` of :func:`reproject` at ``Xj [E, h, w, 4]`` (camera-j
+    homogeneous points) in closed form: ``Jj = d pi / d X . [d I, -hat(P)]`` written out (as
+    :func:`project_homogeneous_jacobian` times :func:`action_jacobian_homogeneous`, which the tests compare it with),
+    ``Ji = -Jj Ad(G_ij)`` as one matrix product per edge, ``Jd = d pi / d X . G_ij[:, 3]``."""
+    X, Y, Z, d = Xj.unbind(-1)
+    Zs = torch.where(Z.abs() < eps, torch.full_like(Z, eps), Z)
+    iz = 1.0 / Zs
+    x, y = X * iz, Y * iz
+    fx, fy = intr.fx, intr.fy
+    zero = torch.zeros_like(X)
+    ru = torch.stack([fx * d * iz, zero, -fx * x * d * iz, -fx * x * y, fx * (1 + x * x), -fx * y], -1)
+    rv = torch.stack([zero, fy * d * iz, -fy * y * d * iz, -fy * (1 + y * y), fy * x * y, fy * x], -1)
+    Jj = torch.stack([ru, rv], -2)  # [E, h, w, 2, 6]
+    E_ = Xj.shape[0]
+    Ad = se3.adjoint(Gij)  # [E, 6, 6]
+    Ji = -torch.bmm(Jj.reshape(E_, -1, 6), Ad).reshape(Jj.shape)
+    t = Gij[:, :3, 3]  # [E, 3]: d Xj / d d = G_ij[:, 3] (its 4th entry meets a zero column)
+    tx, ty, tz = (t[:, k, None, None] for k in range(3))
+    Jd = torch.stack([fx * iz * (tx - x * tz), fy * iz * (ty - y * tz)], -1)
+    return Ji, Jj, Jd
 
 
 def frame_distance(

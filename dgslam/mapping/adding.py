@@ -154,6 +154,18 @@ def candidate_pixels(
     return Candidates(pixels=flat, stage=stage.reshape(-1)[flat])
 
 
+def novelty(alpha: Tensor, depth: Tensor, static: Tensor, opacity_threshold: float) -> float:
+    """Fraction of the static pixels with depth ``[H, W]`` that the map's render does not cover: accumulated opacity
+    ``alpha [H, W]`` below ``opacity_threshold`` (never seen or thinly seen: the view's new part). 1.0 when no pixel
+    qualifies. Depth residuals are left out on purpose: sensor noise and silhouettes put a fifth to a half of a
+    well-mapped view's pixels beyond a few centimetres (BENCHMARKS.md "Speed"), so they do not say what is new."""
+    ok = static & (depth > 0)
+    n = int(ok.sum())
+    if n == 0:
+        return 1.0
+    return float(((alpha < opacity_threshold) & ok).sum()) / n
+
+
 def knn_scales(new_points: np.ndarray, existing: np.ndarray, k: int, scale_min: float, scale_max: float) -> np.ndarray:
     """Mean distance from each new point to its ``k`` nearest neighbours among new + existing points ``[M]`` (metres, clamped)."""
     allp = np.concatenate([existing, new_points], 0) if len(existing) else new_points

@@ -8,6 +8,11 @@ from dataclasses import dataclass
 class MappingConfig:
     iters: int = 40  # optimisation iterations per keyframe (paper: 40)
     first_iters: int = 200  # optimisation iterations of the first keyframe (the initialisation: new Gaussians start at init_opacity and need more steps to become opaque, as MonoGS's and SplaTAM's longer initial mapping)
+    adaptive_iters: bool = True  # per-keyframe iterations from how new the view is (its novelty: the fraction of its static pixels with depth where the map's accumulated opacity is below add_opacity_threshold): min_iters + (iters - min_iters) * min(1, novelty / novelty_full); false = always `iters` (the paper's value, the ceiling)
+    min_iters: int = 10  # adaptive_iters: iterations of a keyframe the map already covers
+    novelty_full: float = 0.2  # adaptive_iters: novelty at and above which a keyframe gets all `iters`
+    skip_novelty: float = 0.0  # a keyframe whose novelty is below this is not mapped at all (no adding, optimisation or pruning; the map keeps it out of its windows), unless the last skip_max_run keyframes were skipped too; 0 = map every keyframe
+    skip_max_run: int = 2  # skip_novelty: at most this many keyframes in a row are skipped
     frames_per_iter: int = 1  # window keyframes rendered per iteration (taken round-robin, the current keyframe first)
     window_overlap: int = 2  # earlier keyframes with the largest overlap added to the window (besides the current and last one)
     overlap_samples: int = 400  # pixels sampled (grid) to measure keyframe overlap

@@ -4,10 +4,14 @@ One :class:`Mapper` owns the :class:`~dgslam.gaussians.GaussianMap`, its Adam op
 per raw parameter, learning rates from ``mapping.lr_*``) and the keyframes it has mapped. Per keyframe
 (:meth:`Mapper.map_keyframe`):
 
-1. adaptive adding from the render of the current map at this keyframe (:mod:`dgslam.mapping.adding`); on the
-   first keyframe this is the initialisation (every static pixel is a candidate, radius times
-   ``first_radius_factor``);
-2. ``mapping.iters`` iterations of paper eq. 11 over the window (current, last and most overlapping keyframes);
+0. the render of the current map at this keyframe gives its novelty (the fraction of static pixels the map does not
+   cover, :func:`dgslam.mapping.adding.novelty`); with ``mapping.skip_novelty`` a keyframe the map already
+   explains is not mapped at all (at most ``skip_max_run`` in a row);
+1. adaptive adding from that render (:mod:`dgslam.mapping.adding`); on the first keyframe this is the
+   initialisation (every static pixel is a candidate, radius times ``first_radius_factor``);
+2. iterations of paper eq. 11 over the window (current, last and most overlapping keyframes): ``mapping.iters``
+   (the paper's 40), or with ``mapping.adaptive_iters`` fewer for a view the map already explains, down to
+   ``min_iters``;
 3. pruning stage 1 among the Gaussians seen from the current view, and stage 2, the recheck of the Gaussians
    added ``recheck_delay`` keyframes ago against the last ``recheck_window`` keyframes.
 
@@ -48,6 +52,9 @@ class MappingStats:
     dropped_by_cap: int = 0
     pruned_rules: int = 0
     pruned_recheck: int = 0
+    novelty: float = 1.0  # fraction of the keyframe's static pixels the map did not cover before (adding.novelty)
+    iters: int = 0  # optimisation iterations run
+    skipped: bool = False  # mapping.skip_novelty: not mapped (nothing else in these stats is set)
     loss_first: float = float("nan")
     loss_last: float = float("nan")
     num_gaussians: int = 0
@@ -80,6 +87,8 @@ class Mapper:
         self.order: list[int] = []  # frame indices of mapped keyframes, in order
         self.cap_warned = 0
         self._exposure: dict[int, Tensor] = {}  # frame index -> [2] (a, b) of the keyframe's affine brightness
+        self.skipped: list[int] = []  # frame indices of keyframes not mapped (mapping.skip_novelty)
+        self._skip_run = 0  # keyframes skipped in a row
 
     def exposure(self, frame_index: int) -> tuple[float, float]:
         """``(a, b)`` of mapped keyframe ``frame_index``: the map's colour C is seen there as ``exp(a) C + b``."""
@@ -130,22 +139,36 @@ class Mapper:
             )
         kf.pose_c2w = kf.pose_c2w.detach().to(torch.float64).cpu()
         counter = len(self.order)
+        cfg = self.cfg
+        stats = MappingStats(frame_index=kf.frame_index)
+        render0 = None
+        if counter > 0 and len(self.gmap) > 0:
+            with torch.no_grad():
+                render0 = self.render(kf.pose_c2w)
+            stats.novelty = adding.novelty(render0.alpha, kf.depth, kf.static, cfg.add_opacity_threshold)
+            if stats.novelty < cfg.skip_novelty and self._skip_run < cfg.skip_max_run:
+                self._skip_run += 1
+                self.skipped.append(kf.frame_index)
+                stats.skipped = True
+                stats.num_gaussians = len(self.gmap)
+                log.debug("keyframe %d not mapped: novelty %.3f < mapping.skip_novelty", kf.frame_index, stats.novelty)
+                return stats
+        self._skip_run = 0
         self.keyframes[kf.frame_index] = kf
         if self.cfg.exposure and counter > 0:  # the first keyframe fixes the colour scale of the map (gauge)
             self._exposure[kf.frame_index] = torch.tensor(kf.exposure, dtype=torch.float64)
         self.order.append(kf.frame_index)
-        stats = MappingStats(frame_index=kf.frame_index)
-        cfg = self.cfg
 
         if counter == 0 or cfg.add_enabled:
-            self._add(kf, counter, stats, first=(counter == 0 or len(self.gmap) == 0))
+            self._add(kf, counter, stats, first=(counter == 0 or len(self.gmap) == 0), render=render0)
 
         window = select_window(
             kf.frame_index, self.order[:-1], kf.depth, {k: self.keyframes[k].pose_c2w for k in self.order},
             self.intr, cfg.window_overlap, cfg.overlap_samples,
         )
         stats.window = window
-        self._optimise([self.keyframes[k] for k in window], stats, cfg.first_iters if counter == 0 else cfg.iters)
+        stats.iters = cfg.first_iters if counter == 0 else self.iterations(stats.novelty)
+        self._optimise([self.keyframes[k] for k in window], stats, stats.iters)
 
         if cfg.prune_enabled and len(self.gmap):
             with torch.no_grad():
@@ -160,16 +183,27 @@ class Mapper:
         log.debug("keyframe %d mapped: %s", kf.frame_index, stats)
         return stats
 
+    def iterations(self, novelty: float) -> int:
+        """Optimisation iterations of a (not first) keyframe of this ``novelty`` (``mapping.adaptive_iters``)."""
+        cfg = self.cfg
+        if not cfg.adaptive_iters:
+            return cfg.iters
+        lo = min(cfg.min_iters, cfg.iters)
+        frac = 1.0 if cfg.novelty_full <= 0 else min(1.0, novelty / cfg.novelty_full)
+        return int(round(lo + (cfg.iters - lo) * frac))
+
     # ------------------------------------------------------------------ adding (paper 3.4)
-    def _add(self, kf: MapKeyframe, counter: int, stats: MappingStats, first: bool) -> None:
+    def _add(self, kf: MapKeyframe, counter: int, stats: MappingStats, first: bool, render=None) -> None:
         cfg = self.cfg
         if first:
             alpha = rdepth = None
             stride1 = cfg.add_stride  # initialisation: every static pixel is a candidate
             factor = cfg.first_radius_factor
         else:
-            with torch.no_grad():
-                out = self.render(kf.pose_c2w)
+            out = render
+            if out is None:
+                with torch.no_grad():
+                    out = self.render(kf.pose_c2w)
             alpha, rdepth = out.alpha.detach(), out.depth.detach()
             stride1 = cfg.uniform_stride
             factor = 1.0

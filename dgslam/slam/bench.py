@@ -101,6 +101,7 @@ def run_one(variant: str, sequence: str, config: Path, overrides: list[str], out
         row.update(ate_rmse_m=m.get("ate_rmse_m"), acc_cm=rec.get("acc_cm"), comp_cm=rec.get("comp_cm"),
                    comp_ratio=rec.get("comp_ratio"), psnr=m.get("psnr"), fps=m.get("fps"), setup_s=m.get("setup_s"), peak_mb=m.get("peak_mb"),
                    frames=m.get("frames"), keyframes=m.get("keyframes"), status=m.get("status"),
+                   num_gaussians=m.get("num_gaussians"), mapping=m.get("mapping"),
                    timing_s=m.get("timing_s"), tracking=m.get("tracking"))
     if proc.returncode != 0:
         row["status"] = "failed"

@@ -146,6 +146,8 @@ class RunWriter:
                 "dropped_by_radius": sum(m.dropped_by_radius for m in mp), "dropped_by_cap": sum(m.dropped_by_cap for m in mp),
                 "pruned_rules": sum(m.pruned_rules for m in mp), "pruned_recheck": sum(m.pruned_recheck for m in mp),
                 "cap_reached": mapper.cap_warned > 0,
+                "skipped": sum(m.skipped for m in mp), "iters": sum(m.iters for m in mp),
+                "novelty": [round(m.novelty, 4) for m in mp],
             },
             mean_dynamic_fraction=float(np.mean([k.dynamic_fraction for k in result.keyframes])) if result.keyframes else None,
             run_wall_s=wall, **mesh_info,

@@ -18,13 +18,12 @@ PASSIVE in ``dgslam/__init__.py`` for the same reason.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 
 
-@dataclass(frozen=True)
-class ThreadPlan:
+class ThreadPlan(NamedTuple):
     """torch intra-op threads of the tracking thread and of the mapping tasks."""
 
     tracking: int
