@@ -28,6 +28,7 @@ def _run(refresh: bool) -> DGSLAM:
     slam = DGSLAM(cfg, INTR, torch.device("cpu"))
     slam.step(_frame(0, [WALL, BOX_A]))
     slam.step(_frame(1, [WALL, BOX_B]))
+    slam.sync()  # the mapper is read below
     return slam
 
 

@@ -71,19 +71,37 @@ class MotionMaskGenerator:
         self.cfg = cfg
         self.intr = intrinsics
         self.device = torch.device(device)
+        # depth segments of recent keyframes by the caller's key (a keyframe's depth never changes, and its mask is
+        # re-judged several times while it is in the window): key -> (labels, count); the newest SEGMENT_CACHE kept
+        self._segments: dict = {}
+
+    SEGMENT_CACHE = 16
+
+    def _depth_segments(self, depth: np.ndarray, key) -> tuple[np.ndarray, int]:
+        if key is not None and key in self._segments:
+            return self._segments[key]
+        out = depth_segments(depth, self.cfg.segment_jump, self.intr, self.cfg.segment_concave, self.cfg.segment_baseline)
+        if key is not None:
+            self._segments[key] = out
+            while len(self._segments) > self.SEGMENT_CACHE:
+                self._segments.pop(next(iter(self._segments)))
+        return out
 
     @property
     def threshold(self) -> float:
         """e_th in the unit of ``masks.residual`` (metres, or a fraction of the depth)."""
         return self.cfg.e_th if self.cfg.residual == "absolute" else self.cfg.e_th_relative
 
-    def warp_mask(self, depth_i, pose_i, window: Sequence[tuple]) -> tuple[Tensor, Tensor, Tensor]:
+    def warp_mask(self, depth_i, pose_i, window: Sequence[tuple], key=None) -> tuple[Tensor, Tensor, Tensor]:
         """Depth-warp mask of keyframe i over the last ``masks.window`` entries of ``window``.
 
         ``window`` entries are ``(depth_j, pose_j)`` or ``(depth_j, pose_j, age_j)``; with
         ``masks.propagate`` and every entry carrying ``age_j`` (that keyframe's
         :attr:`MaskResult.age`, or a bool mask read as age 0), labels are carried forward
         (:mod:`dgslam.masks.propagate`).
+
+        ``key``: a name of ``depth_i`` (e.g. its frame index) under which its depth segments are kept for later calls
+        with the same key and depth (None = not kept).
 
         Returns (dynamic ``[H, W]`` bool, ages ``[H, W]`` int64: 0 = direct depth-warp evidence,
         a > 0 = carried, -1 = static; votes ``[H, W]`` int).
@@ -122,8 +140,7 @@ class MotionMaskGenerator:
         dyn = fresh | carried
         if self.cfg.segment_fill:
             voted = (res.votes > 0).cpu().numpy()
-            labels, n = depth_segments(d_i.cpu().numpy(), self.cfg.segment_jump, self.intr,
-                                       self.cfg.segment_concave, self.cfg.segment_baseline)
+            labels, n = self._depth_segments(d_i.cpu().numpy(), key)
 
             def fill(m: Tensor) -> Tensor:
                 out = fill_labelled(m.cpu().numpy(), voted, labels, n, self.cfg.segment_fraction)
@@ -136,7 +153,7 @@ class MotionMaskGenerator:
         ages = torch.where(fresh, torch.zeros_like(ages), ages)
         return dyn | fresh, ages, res.votes
 
-    def keyframe_mask(self, depth_i, pose_i, window: Sequence[tuple], semantic_i=None) -> MaskResult:
+    def keyframe_mask(self, depth_i, pose_i, window: Sequence[tuple], semantic_i=None, key=None) -> MaskResult:
         """Motion mask of keyframe i (paper eq. 6).
 
         Args:
@@ -145,10 +162,11 @@ class MotionMaskGenerator:
             window: ``[(depth_j [H, W], pose_j [4, 4]), ...]`` or ``[(depth_j, pose_j, age_j [H, W]), ...]``
                 earlier keyframes, oldest first; the last ``masks.window`` are used (see :meth:`warp_mask`).
             semantic_i: optional ``[H, W]`` bool semantic prior (True = dynamic).
+            key: see :meth:`warp_mask` (the same key must always come with the same depth).
         Returns:
             :class:`MaskResult`.
         """
-        warp, ages, votes = self.warp_mask(depth_i, pose_i, window)
+        warp, ages, votes = self.warp_mask(depth_i, pose_i, window, key=key)
         H, W = warp.shape
         if semantic_i is not None and self.cfg.use_semantic:
             sem = _as_tensor(semantic_i, self.device).to(torch.bool)

@@ -36,6 +36,7 @@ import dataclasses
 import logging
 import math
 import time
+import weakref
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Optional
 
@@ -145,6 +146,8 @@ class DGSLAM:
         self.threads = thread_plan(cfg.slam.tracking_threads, cfg.slam.mapping_threads)
         set_torch_threads(self.threads.tracking)
         self.worker = MappingWorker(cfg.slam.pipelined, self.threads.mapping)
+        # the worker thread stops when this object goes away (or at interpreter exit) even if close() is never called
+        weakref.finalize(self, self.worker.close, False)
         self.map_size = 0  # Gaussians after the last finished mapping task (readable while the worker runs)
 
     # ------------------------------------------------------------------ helpers
@@ -174,6 +177,11 @@ class DGSLAM:
         self.timing["mapping_wait"] += time.perf_counter() - t0
         return len(self.mapper)
 
+    def sync(self) -> None:
+        """Wait until the mapping worker has run every task submitted so far: ``self.mapper`` is then current (read
+        the map mid-run only after this; :meth:`finish` does it itself)."""
+        self._wait_for_map()
+
     def close(self, wait: bool = True) -> None:
         """Stop the mapping worker (after its queued tasks when ``wait``, else after the running one only)."""
         self.worker.close(wait=wait)
@@ -187,10 +195,10 @@ class DGSLAM:
             return se3.extrapolate_constant_velocity(self.online_poses[-2], self.online_poses[-1])
         return self.online_poses[-1].clone()
 
-    def _motion_mask(self, depth: Tensor, pose: Tensor, sem: Optional[Tensor]):
+    def _motion_mask(self, depth: Tensor, pose: Tensor, sem: Optional[Tensor], key: Optional[int] = None):
         t0 = time.perf_counter()
         window = [(self.kf_depth[p], self._pose_of_kf(p), self.kf_age[p]) for p in self.kf_order[-self.cfg.masks.window:]]
-        res = self.mask_gen.keyframe_mask(depth, pose, window, sem)
+        res = self.mask_gen.keyframe_mask(depth, pose, window, sem, key=key)
         self.timing["masks"] += time.perf_counter() - t0
         return res
 
@@ -237,7 +245,7 @@ class DGSLAM:
 
         def mask_callback(fe, slot):
             pose = torch.as_tensor(fe.keyframe_pose(frame.index)).to(torch.float64).cpu()
-            holder["mask"] = self._motion_mask(depth, pose, sem)
+            holder["mask"] = self._motion_mask(depth, pose, sem, key=frame.index)
             return ~holder["mask"].fused
 
         t0, m0 = time.perf_counter(), self.timing["masks"]
@@ -262,7 +270,7 @@ class DGSLAM:
         # the previous admitted keyframe is mapped now that the front end has judged it (kept or dropped as redundant)
         self._settle_pending()
         if "mask" not in holder:
-            holder["mask"] = self._motion_mask(depth, pose, sem)
+            holder["mask"] = self._motion_mask(depth, pose, sem, key=frame.index)
         res = holder["mask"]
         coarse = pose.clone()
         tracking = None
@@ -279,7 +287,7 @@ class DGSLAM:
                 self.online_poses[-1] = pose
                 # the depth-warp mask again from the refined pose (as the constant-velocity path does): it is what
                 # the map and the front end's later bundle adjustments of this keyframe see
-                res = self._motion_mask(depth, pose, sem)
+                res = self._motion_mask(depth, pose, sem, key=frame.index)
                 self.frontend.set_static_mask(frame.index, ~res.fused)
         if self.cfg.mapping.defer_until_kept:
             self._register(frame, depth, res, pose)
@@ -384,7 +392,7 @@ class DGSLAM:
         new_entry = (depth, pose, masks.age)
         for p in (recent if keyframes is None else keyframes):
             others = [(self.kf_depth[q], self._pose_of_kf(q), self.kf_age[q]) for q in recent if q != p]
-            res = self.mask_gen.keyframe_mask(self.kf_depth[p], self._pose_of_kf(p), others + [new_entry])
+            res = self.mask_gen.keyframe_mask(self.kf_depth[p], self._pose_of_kf(p), others + [new_entry], key=p)
             grown = res.fused | self.dynamic_masks[p]
             if torch.equal(grown, self.dynamic_masks[p]):
                 continue
