@@ -274,7 +274,8 @@ def test_cpu_rejects_non_cpu_tensors_clearly():
 
 
 def test_cpu_backend_without_compiler_falls_back_with_one_warning(tmp_path):
-    """No usable compiler: backend='cpu' must warn once and give the torch result (checked in a fresh process)."""
+    """No install-time build and no usable compiler: backend='cpu' must warn once and give the torch result (checked
+    in a fresh process)."""
     import os
     import subprocess
     import sys
@@ -295,6 +296,7 @@ def test_cpu_backend_without_compiler_falls_back_with_one_warning(tmp_path):
         "assert all(torch.equal(x, y) for x, y in zip(a, ref))\n"
         "print('OK')\n"
     )
-    env = dict(os.environ, CXX=str(tmp_path / "no-such-compiler"), DGSLAM_EXT_DIR=str(tmp_path / "ext"))
+    # DGSLAM_KERNEL=jit: skip the install-time build, so the just-in-time build is the one that fails
+    env = dict(os.environ, CXX=str(tmp_path / "no-such-compiler"), DGSLAM_EXT_DIR=str(tmp_path / "ext"), DGSLAM_KERNEL="jit")
     res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0 and "OK" in res.stdout, res.stdout + res.stderr

@@ -34,17 +34,20 @@ def _cfg(base: Path, name: str, *extra: str):
     return load_run_config("configs/synthetic_slam/walking_xyz.yaml", ov, out=str(base / name))
 
 
-def _mapping_threads() -> list[threading.Thread]:
-    return [t for t in threading.enumerate() if t.name == "dgslam-mapping"]
+def _mapping_threads() -> set[threading.Thread]:
+    """Live mapping worker threads (other tests' unfinished DGSLAM objects may hold some: compare sets)."""
+    return {t for t in threading.enumerate() if t.name == "dgslam-mapping"}
 
 
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory):
     base = tmp_path_factory.mktemp("pipelined")
+    before = _mapping_threads()
     seq_cfg = _cfg(base, "seq", "slam.pipelined=false")
     pip_cfg = _cfg(base, "pip", "slam.pipelined=true")
     m_seq = run_from_config(seq_cfg, progress=False)
     m_pip = run_from_config(pip_cfg, progress=False)
+    m_pip["_left_threads"] = _mapping_threads() - before
     return base, m_seq, m_pip
 
 
@@ -59,7 +62,7 @@ def test_pipelined_equals_sequential_bit_for_bit(pair):
     assert pa.keys() == pb.keys()
     for k in pa:
         assert torch.equal(pa[k], pb[k]), k
-    for key in ("num_gaussians", "keyframes", "ate_rmse_m", "psnr"):
+    for key in ("num_gaussians", "keyframes", "ate_rmse_m", "psnr", "ssim"):
         assert m_seq[key] == m_pip[key], key
     assert m_seq["mapping"] == m_pip["mapping"]
 
@@ -72,7 +75,7 @@ def test_pipelined_run_reports_fps_without_setup(pair):
     # fps counts the loop and the final stage only
     assert m["fps"] == pytest.approx(m["frames"] / m["loop_s"])
     assert m["timing_s"]["mapping_wait"] <= m["loop_s"]
-    assert not _mapping_threads()  # the worker is gone after the run
+    assert not m["_left_threads"]  # the worker is gone after the run
 
 
 @pytest.mark.slow
@@ -89,6 +92,7 @@ def test_mapping_failure_stops_the_run_with_its_error(tmp_path, monkeypatch, pip
 
     monkeypatch.setattr(Mapper, "map_keyframe", failing)
     cfg = _cfg(tmp_path, "fail", f"slam.pipelined={str(pipelined).lower()}")
+    before = _mapping_threads()
     t0 = time.perf_counter()
     with pytest.raises(MappingWorkerError, match="boom in mapping") as info:
         run_from_config(cfg, progress=False)
@@ -100,18 +104,18 @@ def test_mapping_failure_stops_the_run_with_its_error(tmp_path, monkeypatch, pip
     lines = [ln for ln in (out / "traj_est.txt").read_text().splitlines() if ln and not ln.startswith("#")]
     assert 0 < len(lines) == m["frames"]
     assert (out / "map.ply").is_file()  # the map of the two keyframes mapped before the failure
-    assert not _mapping_threads()
+    assert not _mapping_threads() - before
 
 
 def test_worker_runs_tasks_in_submission_order():
-    w = MappingWorker(pipelined=True, threads=1)
+    w = MappingWorker(pipelined=True, threads=1, name="test-order")
     seen = []
     for i in range(50):
         w.submit(lambda i=i: (time.sleep(0.001 * (i % 3)), seen.append(i)))
     w.wait()
     assert seen == list(range(50)) and w.idle
     w.close()
-    assert not _mapping_threads()
+    assert not [t for t in threading.enumerate() if t.name == "test-order"]
 
 
 def test_worker_error_is_raised_and_later_tasks_dropped():

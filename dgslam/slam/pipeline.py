@@ -483,7 +483,8 @@ class DGSLAM:
         if self._pending is not None:  # the newest keyframe: kept (nothing after it can make it redundant)
             self._settle_pending()
         t0 = time.perf_counter()
-        self._wait_for_map()
+        # the front end's global BA and trajectory filler do not read the map: they run while the worker maps the
+        # last keyframes (the joint refinement, which does, waits for it)
         if self.frontend is not None:
             self.frontend.global_ba()
         if self.cfg.mapping.final_refine_iters > 0:

@@ -220,9 +220,13 @@ def evaluate_run(writer: RunWriter, seq) -> None:
             from dgslam.eval.recon import first_pose_alignment
 
             est = read_trajectory(out / "traj_est.txt")
-            r = ate(gt, est, align=cfg.eval.align, max_dt=cfg.eval.max_dt)
-            writer.write_metrics(ate=r.to_json(), ate_rmse_m=r.stats["rmse"])
-            align = first_pose_alignment(gt, est, cfg.eval.max_dt)
+            try:
+                r = ate(gt, est, align=cfg.eval.align, max_dt=cfg.eval.max_dt)
+                writer.write_metrics(ate=r.to_json(), ate_rmse_m=r.stats["rmse"])
+                align = first_pose_alignment(gt, est, cfg.eval.max_dt)
+            except ValueError as e:  # too few matched poses (a very short run): the run stands, unscored
+                log.warning("ATE not computed: %s", e)
+                writer.write_metrics(ate_error=str(e))
     gt_geom = Path(seq.path) / RECON_GT_NAME
     if (out / "mesh.ply").is_file() and gt_geom.is_file() and align is not None:
         try:
