@@ -46,6 +46,9 @@ def summary(m: dict, out: str) -> str:
     lines = [f"DG-SLAM run written to {out}"]
     lines.append(f"  frames {m.get('frames')}  keyframes {m.get('keyframes')}  Gaussians {m.get('num_gaussians')}  "
                  f"{m.get('fps', 0):.2f} frames/s  peak memory {m.get('peak_mb', 0):.0f} MiB")
+    setup = m.get("setup") or {}
+    lines.append(f"  one-time costs (not in frames/s): {m.get('setup_s', 0):.1f} s (sequence {setup.get('sequence_s', 0):.1f} s, "
+                 f"renderer {setup.get('kernel_s', 0):.1f} s: CPU kernel {setup.get('kernel', '-')})")
     tr = m.get("tracking", {})
     lines.append(f"  fine tracking: {tr.get('refined')} refined, {tr.get('kept_coarse')} kept coarse, "
                  f"{tr.get('failures')} failures")

@@ -43,8 +43,11 @@ def _mapping_threads() -> set[threading.Thread]:
 def pair(tmp_path_factory):
     base = tmp_path_factory.mktemp("pipelined")
     before = _mapping_threads()
-    seq_cfg = _cfg(base, "seq", "slam.pipelined=false")
-    pip_cfg = _cfg(base, "pip", "slam.pipelined=true")
+    # sequential with a one-thread trajectory filler against pipelined with two filler threads: both must change
+    # nothing (a failure here: run the two halves apart, slam.refill_threads=1 on both sides)
+    seq_cfg = _cfg(base, "seq", "slam.pipelined=false", "slam.refill_threads=1")
+    pip_cfg = _cfg(base, "pip", "slam.pipelined=true", "slam.refill_threads=2")
+    assert seq_cfg.frontend.refill
     m_seq = run_from_config(seq_cfg, progress=False)
     m_pip = run_from_config(pip_cfg, progress=False)
     m_pip["_left_threads"] = _mapping_threads() - before
@@ -53,6 +56,7 @@ def pair(tmp_path_factory):
 
 @pytest.mark.slow
 def test_pipelined_equals_sequential_bit_for_bit(pair):
+    """Also: the trajectory filler with two threads equals the one-thread filler."""
     base, m_seq, m_pip = pair
     assert m_pip["threads"]["pipelined"] and not m_seq["threads"]["pipelined"]
     assert m_seq["keyframes"] >= 4  # enough keyframes that mapping overlaps the front end

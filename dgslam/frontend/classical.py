@@ -212,6 +212,10 @@ class ClassicalUpdate:
             "shape": (H, W),
         }
 
+    def adopt_frame(self, idx: int, other: "ClassicalUpdate") -> None:
+        """Use ``other``'s cached frame ``idx`` (its tensors are never modified, so they are shared, not copied)."""
+        self._frames[idx] = other._frame(idx)
+
     def remove_frame(self, idx: int) -> None:
         """Drop frame ``idx`` and every cached pair that involves it."""
         self._frames.pop(idx, None)

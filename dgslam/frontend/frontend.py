@@ -20,6 +20,7 @@ the CPU (no randomness; ties broken by stable sorts).
 from __future__ import annotations
 
 import bisect
+import threading
 import time
 from collections import defaultdict
 from dataclasses import dataclass
@@ -308,7 +309,8 @@ class Frontend:
         self.anchors[idx] = anchor_of(pose, self.kf[last].pose_cw, last)
         return self._finish(idx, pose, False, last, self.filter.last_flow)
 
-    def refill(self, frames: Iterable[Frame], static_mask: Optional[Callable[[Frame], Optional[Tensor]]] = None) -> int:
+    def refill(self, frames: Iterable[Frame], static_mask: Optional[Callable[[Frame], Optional[Tensor]]] = None,
+               threads: int = 1) -> int:
         """Second pass over the sequence (DROID-SLAM's trajectory filler): re-place every frame that is not a keyframe.
 
         Online, a frame was placed against the keyframe before it with that keyframe's mask and pose of the moment;
@@ -318,7 +320,15 @@ class Frontend:
         :meth:`track`, then :meth:`global_ba`, then this, then :meth:`finalize` (which does not repeat the global BA).
         ``frames`` must hold the tracked frames in order (others are skipped); ``static_mask(frame)`` gives a frame's
         own [H, W] static mask (None = all static). Returns the number of frames re-placed.
+
+        ``threads > 1`` (the classical operator only): the runs of frames between two keyframes are placed by that
+        many threads, each with its own operator. A frame's placement depends only on its anchor keyframe (final by
+        now) and its own data, so the result is the same as with one thread.
         """
+        from dgslam.frontend.classical import ClassicalUpdate
+
+        if threads > 1 and type(self.op) is ClassicalUpdate:
+            return self._refill_threads(frames, static_mask, threads)
         kf_set = set(self.kf_order)
         tracked = set(self.frames)
         added: list[int] = []  # keyframes this pass put back into the operator
@@ -352,8 +362,101 @@ class Frontend:
             self.op.remove_frame(k)
         return n
 
-    def _place(self, idx: int, last: int, init_cw: Tensor, mask: Tensor) -> Tensor:
-        """Pose-only BA (``filler_rounds`` update rounds) of frame ``idx`` (in the operator) against keyframe ``last``."""
+    def _refill_threads(self, frames: Iterable[Frame], static_mask, threads: int) -> int:
+        """:meth:`refill` by ``threads`` threads (see there): the loop reads the frames and hands out one job per run
+        of frames after a keyframe (at most 2 x threads jobs wait at a time, so memory stays bounded).
+
+        A frame's start pose follows its anchor chain, which can pass through an earlier frame that this pass
+        re-places (a keyframe removed as redundant): the job then waits for the job of that frame, as the one-thread
+        order would have placed it first (jobs run in submission order, so a job only waits for running ones)."""
+        import queue
+        from concurrent.futures import ThreadPoolExecutor
+
+        from dgslam.frontend.classical import ClassicalUpdate
+        from dgslam.utils.threads import set_torch_threads
+
+        kf_set = set(self.kf_order)
+        tracked = set(self.frames)
+        kposes = {k: v.pose_cw for k, v in self.kf.items()}
+        ops: queue.Queue = queue.Queue()
+        for _ in range(threads):
+            ops.put(ClassicalUpdate(self.cfg, self.device))
+
+        job_of: dict = {}  # frame -> the future of the job that re-places it
+
+        def start_pose(idx: int) -> Tensor:
+            while True:
+                f, waited = idx, False
+                while f not in kposes:
+                    nxt = self.anchors[f].keyframe
+                    fut = job_of.get(nxt)
+                    if fut is not None and not fut.done() and nxt not in own.frames:
+                        fut.result()
+                        waited = True
+                        break
+                    f = nxt
+                if not waited:
+                    return resolve_pose(idx, kposes, self.anchors)
+
+        own = threading.local()
+
+        def job(anchor: int, a_img: Tensor, a_depth: Tensor, items: list) -> int:
+            set_torch_threads(1)
+            own.frames = {it[0] for it in items}
+            op = ops.get()
+            try:
+                if anchor in self.kf_in_op:  # the entry the online front end made (as the one-thread filler uses)
+                    op.adopt_frame(anchor, self.op)
+                else:
+                    op.add_frame(anchor, a_img, a_depth)
+                for idx, image, depth, mask in items:
+                    init = start_pose(idx)
+                    op.add_frame(idx, image, depth)
+                    pose = self._place(idx, anchor, init, mask, op=op)
+                    op.remove_frame(idx)
+                    self.anchors[idx] = anchor_of(pose, self.kf[anchor].pose_cw, anchor)
+                op.remove_frame(anchor)
+            finally:
+                ops.put(op)
+            return len(items)
+
+        n, pending, cur = 0, [], None
+        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="dgslam-refill") as ex:
+
+            def submit(c):
+                nonlocal n
+                if c is None or not c[3]:
+                    return
+                while len(pending) >= 2 * threads:
+                    n += pending.pop(0).result()
+                fut = ex.submit(job, *c)
+                for it in c[3]:
+                    job_of[it[0]] = fut
+                pending.append(fut)
+
+            for frame in frames:
+                idx = int(frame.index)
+                if idx not in tracked:
+                    continue
+                if idx in kf_set:
+                    submit(cur)
+                    image, depth = self._prepare(frame)
+                    cur = (idx, image, depth, [])
+                    continue
+                if cur is None:
+                    continue
+                image, depth = self._prepare(frame)
+                mask = self._mask_cells(None if static_mask is None else static_mask(frame), idx)
+                cur[3].append((idx, image, depth, mask))
+            submit(cur)
+            for f in pending:
+                n += f.result()
+        return n
+
+    def _place(self, idx: int, last: int, init_cw: Tensor, mask: Tensor, op: Optional[UpdateOperator] = None) -> Tensor:
+        """Pose-only BA (``filler_rounds`` update rounds) of frame ``idx`` (in the operator ``op``, default the front
+        end's) against keyframe ``last``."""
+        op = self.op if op is None else op
         kf = self.kf[last]
         poses = torch.stack([kf.pose_cw, init_cw])
         disps = torch.stack([kf.disp, kf.disp])  # the frame's disp is unused (it is no source)
@@ -363,13 +466,13 @@ class Frontend:
         fixed = torch.tensor([True, False], device=self.device)
         for _ in range(self.cfg.filler_rounds):
             rep = reproject(poses, disps, self.gintr, li, lj, min_depth=self.cfg.min_depth)
-            rev = self._update(fi, fj, rep.coords, rep.valid)
+            rev = self._update(fi, fj, rep.coords, rep.valid, op=op)
             wgt = self._weight(rev.weight, masks, li, lj, rep.coords, rev.target)
             tb = time.perf_counter()
             poses, _ = dense_ba(poses, disps, self.gintr, li, lj, rev.target.to(F64), wgt, fixed, self.params,
                                 iters=self.cfg.filler_ba_iters, motion_only=True)
             self.timings["ba"] += time.perf_counter() - tb
-        self.op.drop_edges(fi, fj)
+        op.drop_edges(fi, fj)
         return poses[1]
 
     def _track_keyframe(self, idx, init_cw, disp_sens, disp_init, mask, mask_callback) -> TrackResult:
@@ -431,9 +534,10 @@ class Frontend:
         self.graph.retire_old(self.op.drop_edges)
         self.graph.add([(self.kf_order[i], self.kf_order[j]) for i, j in es], self.op.drop_edges, remove_old=True)
 
-    def _update(self, ii: Tensor, jj: Tensor, coords: Tensor, valid: Tensor) -> FlowRevision:
+    def _update(self, ii: Tensor, jj: Tensor, coords: Tensor, valid: Tensor,
+                op: Optional[UpdateOperator] = None) -> FlowRevision:
         tf = time.perf_counter()
-        rev = self.op.update(ii, jj, coords.float(), valid)
+        rev = (self.op if op is None else op).update(ii, jj, coords.float(), valid)
         self.timings["flow"] += time.perf_counter() - tf
         return rev
 

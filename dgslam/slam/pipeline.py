@@ -495,7 +495,8 @@ class DGSLAM:
                 sem = self._semantic(frame)
                 return None if sem is None else ~sem
 
-            n = self.frontend.refill((crop_to_multiple(f, 8) for f in frames), own_static)
+            threads = self.cfg.slam.refill_threads or (self.threads.tracking + self.threads.mapping)
+            n = self.frontend.refill((crop_to_multiple(f, 8) for f in frames), own_static, threads=threads)
             log.info("trajectory filler: %d frames re-placed against their keyframes' final poses and masks", n)
         if self.frontend is not None:
             poses = torch.as_tensor(self.frontend.finalize()).to(torch.float64).cpu().numpy()
