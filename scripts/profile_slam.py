@@ -5,8 +5,8 @@ I/O), as a table of seconds, milliseconds per frame and share of the run.
 The run is made in this process under cProfile (which adds some overhead to Python-heavy code, so shares are more
 telling than absolute times); each row is the cumulative time of the functions named in the STAGES table below, so
 rows nest (``mapping: optimisation`` is part of ``mapping (all)``) and do not add up to 100 %. cProfile sees one
-thread only, so the run is made sequentially in it (``slam.pipelined=false slam.prefetch_frames=0`` come before the
-command line's overrides; the work is the same, see dgslam/slam/worker.py).
+thread only, so the run is made sequentially in it (``slam.pipelined=false slam.prefetch_frames=0
+slam.refill_threads=1`` come before the command line's overrides; the work is the same, see dgslam/slam/worker.py).
 
 Examples:
   python scripts/profile_slam.py configs/synthetic_slam/walking_xyz.yaml data.synthetic_frames=60
@@ -86,7 +86,8 @@ def main(argv=None) -> int:
     ap.add_argument("--top", type=int, default=0, help="also print the N functions of largest own time")
     args = ap.parse_intermixed_args(argv)
     out = args.out or tempfile.mkdtemp(prefix="dgslam_profile_")
-    cfg = load_run_config(args.config, ["slam.pipelined=false", "slam.prefetch_frames=0", *args.overrides], (), out)
+    cfg = load_run_config(args.config, ["slam.pipelined=false", "slam.prefetch_frames=0", "slam.refill_threads=1",
+                                        *args.overrides], (), out)
     prof = cProfile.Profile()
     t0 = time.perf_counter()
     prof.enable()
