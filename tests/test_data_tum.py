@@ -229,11 +229,11 @@ def test_nonfinite_ground_truth_row(tmp_path):
     lines = (s / "groundtruth.txt").read_text().splitlines()
     lines[10] = "1000.0500 nan 0 0 0 0 0 1"
     (s / "groundtruth.txt").write_text("\n".join(lines) + "\n")
-    with pytest.raises(DatasetError, match=r"groundtruth\.txt:11: non-finite"):
-        TUMSequence(s)
-    with pytest.warns(DatasetWarning, match=r"groundtruth\.txt:11"):
-        seq = TUMSequence(s, on_bad_frame="skip")
-    assert seq.ground_truth.valid.all()
+    # ground truth is for scoring only: the row is warned about and left out, whatever on_bad_frame says
+    for mode in ("error", "skip"):
+        with pytest.warns(DatasetWarning, match=r"groundtruth\.txt:11"):
+            seq = TUMSequence(s, on_bad_frame=mode)
+        assert seq.ground_truth.valid.all() and seq.ground_truth_error is None
 
 
 def test_ground_truth_far_from_frames_is_flagged(tmp_path):
@@ -246,8 +246,19 @@ def test_ground_truth_far_from_frames_is_flagged(tmp_path):
     assert seq.ground_truth.valid.tolist() == [True, True, True, False, False, False]
     assert np.isnan(seq.ground_truth.poses[4]).all()
     (s / "groundtruth.txt").write_text("# empty of matches\n5.0 0 0 0 0 0 0 1\n")
-    with pytest.raises(DatasetError, match="empty association"):
-        TUMSequence(s)
+    with pytest.warns(DatasetWarning, match="ground truth not used.*empty association"):
+        seq = TUMSequence(s)
+    assert seq.ground_truth is None and "empty association" in seq.ground_truth_error
+    assert len(seq) == 6  # the frames load as before
+
+
+def test_unusable_ground_truth_file_does_not_stop_loading(tmp_path):
+    s = write_tum(tmp_path / "u", n=4)
+    (s / "groundtruth.txt").write_text("1000.0 0 0 0 0 0 0 1\n1000.05 one two three\n")
+    with pytest.warns(DatasetWarning, match=r"ground truth not used.*groundtruth\.txt:2"):
+        seq = TUMSequence(s)
+    assert seq.ground_truth is None and "groundtruth.txt:2" in seq.ground_truth_error
+    assert seq[3].depth.shape == seq[0].depth.shape
 
 
 def test_load_sequence_config_and_synthetic_hook(tmp_path, monkeypatch):

@@ -75,3 +75,32 @@ def test_frames_carry_no_ground_truth():
 
     names = {f.name for f in dataclasses.fields(Frame)}
     assert not names & {"pose", "gt_pose", "ground_truth", "T_wc"}
+
+
+@pytest.mark.slow
+def test_bad_ground_truth_never_stops_the_run(tmp_path):
+    """Ground truth is for scoring only: a non-finite row is left out of the score; an unusable file leaves the run
+    unscored, with the reason in metrics.json; the trajectory is the same either way."""
+    import shutil
+
+
+    seq = load_sequence(_cfg(tmp_path, "gen").data)
+    folder = tmp_path / "tum_copy"
+    shutil.copytree(seq.path, folder)
+    gt = folder / "groundtruth.txt"
+    rows = gt.read_text().splitlines()
+    first = next(i for i, ln in enumerate(rows) if ln and not ln.startswith("#"))
+    tum = ["data.dataset=tum", "data.root=/", f"data.sequence={folder}", "data.resize=null", "mapping.iters=4",
+           "frontend.filter_thresh=4.0", "output.mesh=false", "masks.semantic.provider=none"]
+    out = {}
+    for name, text in (("nan_row", rows[: first + 2] + [rows[first + 2].split()[0] + " nan 0 0 0 0 0 1"] + rows[first + 3:]),
+                       ("unusable", ["1.0 not a pose"])):
+        gt.write_text("\n".join(text) + "\n")
+        cfg = load_run_config("configs/base.yaml", tum, out=str(tmp_path / name))
+        out[name] = run_from_config(cfg, progress=False)
+    assert out["nan_row"]["status"] == "done" and out["nan_row"]["ate_rmse_m"] < 0.05
+    assert out["unusable"]["status"] == "done" and out["unusable"].get("ate_rmse_m") is None
+    assert "groundtruth.txt:1" in out["unusable"]["ate_error"]
+    a = (tmp_path / "nan_row" / "traj_est.txt").read_bytes()
+    b = (tmp_path / "unusable" / "traj_est.txt").read_bytes()
+    assert a == b

@@ -172,6 +172,7 @@ class Sequence:
         self._records = [records[i] for i in select(len(records), start, end, stride, str(self.path))]
         self.timestamps = np.asarray([r.timestamp for r in self._records], dtype=np.float64)
         self.ground_truth: Optional[GroundTruth] = None
+        self.ground_truth_error: Optional[str] = None  # why a ground-truth file was not used (None: none given, or used)
 
     # ------------------------------------------------------------------ frames
     @property

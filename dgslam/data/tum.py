@@ -197,10 +197,21 @@ class TUMSequence(Sequence):
         return records
 
     def _load_ground_truth(self, gt_path: Path, max_dt: float, interpolate: bool, on_bad_frame: str, left, right) -> None:
+        """Ground truth is for scoring only: it never stops loading. Non-finite rows are warned about and left out;
+        a file that cannot be used at all (a malformed line, no poses, no pose near any frame) is warned about, the
+        sequence gets no ground truth and ``ground_truth_error`` says why (the evaluation reports it). ``on_bad_frame``
+        is about frames, not ground truth."""
         if not gt_path.is_file():
             return
-        mode = "error" if on_bad_frame == "error" else "keep"
-        times, poses, lines = read_tum_poses(gt_path, nonfinite=mode)
+        try:
+            self._read_ground_truth(gt_path, max_dt, interpolate, left, right)
+        except DatasetError as e:
+            self.ground_truth = None
+            self.ground_truth_error = str(e)
+            warnings.warn(f"ground truth not used (the run is not scored against it): {e}", DatasetWarning, stacklevel=3)
+
+    def _read_ground_truth(self, gt_path: Path, max_dt: float, interpolate: bool, left, right) -> None:
+        times, poses, lines = read_tum_poses(gt_path, nonfinite="keep")
         finite = np.all(np.isfinite(poses.reshape(len(poses), -1)), axis=1)
         if not finite.all():
             bad = [f"{gt_path}:{ln}" for ln in lines[~finite][:5]]

@@ -214,6 +214,9 @@ def evaluate_run(writer: RunWriter, seq) -> None:
     out = writer.dir
     cfg = writer.cfg
     align = None
+    if seq.ground_truth is None and getattr(seq, "ground_truth_error", None):
+        log.warning("ATE not computed: %s", seq.ground_truth_error)
+        writer.write_metrics(ate_error=seq.ground_truth_error)
     if seq.ground_truth is not None:
         gt = Trajectory.from_ground_truth(seq.ground_truth)
         if len(gt):
