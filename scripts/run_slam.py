@@ -38,6 +38,10 @@ def main(argv=None) -> int:
     except (ConfigError, DatasetError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if m.get("status") == "interrupted":
+        print(f"interrupted after {m.get('frames')} frames: the trajectory so far, the map and metrics.json "
+              f"(status interrupted) are in {cfg.output.dir}", file=sys.stderr)
+        return 130
     print(summary(m, cfg.output.dir))
     return 0
 

@@ -104,3 +104,42 @@ def test_bad_ground_truth_never_stops_the_run(tmp_path):
     a = (tmp_path / "nan_row" / "traj_est.txt").read_bytes()
     b = (tmp_path / "unusable" / "traj_est.txt").read_bytes()
     assert a == b
+
+
+@pytest.mark.slow
+def test_first_ctrl_c_finishes_the_frame_and_keeps_the_partial_outputs(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    out = tmp_path / "run"
+    ov = [o for o in TINY if not o.startswith("output.save_every")] + [
+        "data.synthetic_frames=40", "output.save_every=2", f"data.cache_dir={tmp_path / 'cache'}"]
+    proc = subprocess.Popen([sys.executable, "scripts/run_slam.py", "configs/synthetic_slam/walking_xyz.yaml", *ov,
+                             "--out", str(out), "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=Path(__file__).resolve().parents[1])
+    deadline = time.time() + 600
+    while time.time() < deadline:
+        m = out / "metrics.json"
+        if m.is_file():
+            try:
+                if (json.loads(m.read_text()).get("frames") or 0) >= 6:
+                    break
+            except ValueError:
+                pass
+        if proc.poll() is not None:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.communicate()
+    os.kill(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err
+    assert "interrupted after" in err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "interrupted" and 6 <= m["frames"] < 40
+    lines = [ln for ln in (out / "traj_est.txt").read_text().splitlines() if ln and not ln.startswith("#")]
+    assert len(lines) == m["frames"]
+    assert (out / "map.ply").is_file()

@@ -105,6 +105,21 @@ class RunWriter:
             log.error("could not write the partial outputs: %s", e2)
         log.error("run failed: %s: %s", type(exc).__name__, exc)
 
+    def interrupted(self, slam) -> None:
+        """Ctrl-C: write what was done (the online trajectory, the map after the mapping tasks already submitted) and
+        mark the run ``interrupted``."""
+        n = 0 if slam is None else slam.num_frames
+        if n:
+            t, P = slam.current_trajectory()
+            self.write_trajectory(t, P)
+            slam.sync()
+            if len(slam.mapper):
+                slam.mapper.gmap.export_ply(self.dir / "map.ply")
+        self.write_metrics(status="interrupted", partial=True, frames=n,
+                           keyframes=0 if slam is None else len(slam.kf_order),
+                           num_gaussians=0 if slam is None else slam.map_size)
+        log.warning("run interrupted after %d frames: partial outputs written to %s", n, self.dir)
+
     def final(self, result, frames: int, loop_s: float) -> None:
         """Write every output of a finished run (``result``: :class:`dgslam.slam.pipeline.SLAMResult`; ``loop_s``: seconds of SLAM, outputs excluded)."""
         cfg = self.cfg

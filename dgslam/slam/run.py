@@ -101,14 +101,23 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
 
             bar = tqdm(total=len(seq), unit="frame", desc="DG-SLAM", dynamic_ncols=True)
         t0 = time.perf_counter()
-        for frame in prefetch(frames_only(seq), cfg.slam.prefetch_frames):
-            slam.step(frame)
-            writer.progress(slam)
+        stop = _FirstInterrupt()
+        with stop:
+            for frame in prefetch(frames_only(seq), cfg.slam.prefetch_frames):
+                slam.step(frame)
+                writer.progress(slam)
+                if stop.requested:
+                    break
+                if bar is not None:
+                    el = time.perf_counter() - t0
+                    bar.set_postfix(fps=f"{slam.num_frames / max(el, 1e-9):.2f}", kf=len(slam.kf_order),
+                                    gaussians=slam.map_size, refresh=False)
+                    bar.update(1)
+        if stop.requested:
             if bar is not None:
-                el = time.perf_counter() - t0
-                bar.set_postfix(fps=f"{slam.num_frames / max(el, 1e-9):.2f}", kf=len(slam.kf_order),
-                                gaussians=slam.map_size, refresh=False)
-                bar.update(1)
+                bar.close()
+            writer.interrupted(slam)
+            return writer.metrics
         result = slam.finish(prefetch(frames_only(seq), cfg.slam.prefetch_frames))
         loop_s = time.perf_counter() - t0
         if bar is not None:
@@ -126,6 +135,37 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
         if slam is not None:
             slam.close(wait=False)
         writer.close()
+
+
+class _FirstInterrupt:
+    """Within the block, the first Ctrl-C (SIGINT) only sets ``requested`` (the loop ends after the current frame and
+    writes the partial outputs); a second one interrupts at once. Only installed in the main thread."""
+
+    def __init__(self):
+        self.requested = False
+        self._old = None
+
+    def _handler(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        log.warning("interrupt: finishing the current frame, then writing the partial outputs (Ctrl-C again to stop "
+                    "at once)")
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+        return False
 
 
 def warm_up_renderer(cfg: SLAMConfig, device: torch.device) -> str:
