@@ -383,6 +383,7 @@ class Frontend:
             ops.put(ClassicalUpdate(self.cfg, self.device))
 
         job_of: dict = {}  # frame -> the future of the job that re-places it
+        own = threading.local()  # own.frames: the frames of the job this thread runs
 
         def start_pose(idx: int) -> Tensor:
             while True:
@@ -397,8 +398,6 @@ class Frontend:
                     f = nxt
                 if not waited:
                     return resolve_pose(idx, kposes, self.anchors)
-
-        own = threading.local()
 
         def job(anchor: int, a_img: Tensor, a_depth: Tensor, items: list) -> int:
             set_torch_threads(1)

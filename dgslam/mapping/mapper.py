@@ -87,7 +87,6 @@ class Mapper:
         self.order: list[int] = []  # frame indices of mapped keyframes, in order
         self.cap_warned = 0
         self._exposure: dict[int, Tensor] = {}  # frame index -> [2] (a, b) of the keyframe's affine brightness
-        self.skipped: list[int] = []  # frame indices of keyframes not mapped (mapping.skip_novelty)
         self._skip_run = 0  # keyframes skipped in a row
 
     def exposure(self, frame_index: int) -> tuple[float, float]:
@@ -148,7 +147,6 @@ class Mapper:
             stats.novelty = adding.novelty(render0.alpha, kf.depth, kf.static, cfg.add_opacity_threshold)
             if stats.novelty < cfg.skip_novelty and self._skip_run < cfg.skip_max_run:
                 self._skip_run += 1
-                self.skipped.append(kf.frame_index)
                 stats.skipped = True
                 stats.num_gaussians = len(self.gmap)
                 log.debug("keyframe %d not mapped: novelty %.3f < mapping.skip_novelty", kf.frame_index, stats.novelty)
@@ -194,17 +192,15 @@ class Mapper:
 
     # ------------------------------------------------------------------ adding (paper 3.4)
     def _add(self, kf: MapKeyframe, counter: int, stats: MappingStats, first: bool, render=None) -> None:
+        """``render``: the current map's render at ``kf`` (:meth:`map_keyframe` made it for the novelty); unused when
+        ``first`` (the map is empty or this is the initialisation)."""
         cfg = self.cfg
         if first:
             alpha = rdepth = None
             stride1 = cfg.add_stride  # initialisation: every static pixel is a candidate
             factor = cfg.first_radius_factor
         else:
-            out = render
-            if out is None:
-                with torch.no_grad():
-                    out = self.render(kf.pose_c2w)
-            alpha, rdepth = out.alpha.detach(), out.depth.detach()
+            alpha, rdepth = render.alpha.detach(), render.depth.detach()
             stride1 = cfg.uniform_stride
             factor = 1.0
         cand = adding.candidate_pixels(

@@ -91,14 +91,18 @@ class RunWriter:
             self.write_trajectory(t, P)
             self.write_metrics(frames=n, keyframes=len(slam.kf_order), num_gaussians=slam.map_size, partial=True)
 
+    def _write_partial(self, slam) -> None:
+        """The online trajectory so far and the map as it is (the caller makes the map stable first)."""
+        if slam is not None and slam.num_frames:
+            t, P = slam.current_trajectory()
+            self.write_trajectory(t, P)
+            if len(slam.mapper):
+                slam.mapper.gmap.export_ply(self.dir / "map.ply")
+
     def failed(self, slam, exc: BaseException) -> None:
         """Write what was done before ``exc``: the online trajectory, the map so far, the error."""
         try:
-            if slam is not None and slam.num_frames:
-                t, P = slam.current_trajectory()
-                self.write_trajectory(t, P)
-                if len(slam.mapper):
-                    slam.mapper.gmap.export_ply(self.dir / "map.ply")
+            self._write_partial(slam)
             self.write_metrics(status="failed", error=f"{type(exc).__name__}: {exc}", partial=True,
                                frames=0 if slam is None else slam.num_frames)
         except Exception as e2:  # never hide the original error
@@ -110,11 +114,8 @@ class RunWriter:
         mark the run ``interrupted``."""
         n = 0 if slam is None else slam.num_frames
         if n:
-            t, P = slam.current_trajectory()
-            self.write_trajectory(t, P)
             slam.sync()
-            if len(slam.mapper):
-                slam.mapper.gmap.export_ply(self.dir / "map.ply")
+        self._write_partial(slam)
         self.write_metrics(status="interrupted", partial=True, frames=n,
                            keyframes=0 if slam is None else len(slam.kf_order),
                            num_gaussians=0 if slam is None else slam.map_size)

@@ -15,7 +15,6 @@ thread): the worker thread sets it once; inline, it is set around each task and 
 from __future__ import annotations
 
 import threading
-import time
 from collections import deque
 from typing import Callable, Optional
 
@@ -38,8 +37,6 @@ class MappingWorker:
     def __init__(self, pipelined: bool, threads: Optional[int] = None, name: str = "dgslam-mapping"):
         self.pipelined = bool(pipelined)
         self.threads = threads
-        self.wait_s = 0.0  # seconds the caller spent in wait() while the worker was busy
-        self.busy_s = 0.0  # seconds the worker spent running tasks
         self._tasks: deque = deque()
         self._cv = threading.Condition()
         self._running = False  # a task is being run
@@ -59,7 +56,6 @@ class MappingWorker:
             raise RuntimeError("MappingWorker.submit after close()")
         label = name or getattr(fn, "__name__", "task")
         if not self.pipelined:
-            t0 = time.perf_counter()
             old = set_torch_threads(self.threads) if self.threads is not None else None
             try:
                 fn(*args, **kwargs)
@@ -70,7 +66,6 @@ class MappingWorker:
             finally:
                 if old is not None:
                     set_torch_threads(old)
-                self.busy_s += time.perf_counter() - t0
             return
         with self._cv:
             self._tasks.append((fn, args, kwargs, label))
@@ -79,11 +74,9 @@ class MappingWorker:
     def wait(self) -> None:
         """Block until every submitted task has run; raise :class:`MappingWorkerError` if one failed."""
         if self.pipelined:
-            t0 = time.perf_counter()
             with self._cv:
                 while (self._tasks or self._running) and self._error is None:
                     self._cv.wait()
-            self.wait_s += time.perf_counter() - t0
         self._raise_if_failed()
 
     @property
@@ -91,10 +84,6 @@ class MappingWorker:
         """No task queued or running (a non-blocking look)."""
         with self._cv:
             return not self._tasks and not self._running
-
-    @property
-    def failed(self) -> bool:
-        return self._error is not None
 
     def close(self, wait: bool = True) -> None:
         """Stop the thread (after the queued tasks when ``wait``; dropping them otherwise). Never raises the tasks'
@@ -126,7 +115,6 @@ class MappingWorker:
                     return
                 fn, args, kwargs, label = self._tasks.popleft()
                 self._running = True
-            t0 = time.perf_counter()
             try:
                 fn(*args, **kwargs)
             except BaseException as e:  # noqa: BLE001 -- handed to the caller, who re-raises it
@@ -134,7 +122,6 @@ class MappingWorker:
                     self._error, self._error_task = e, label
                     self._tasks.clear()
             finally:
-                self.busy_s += time.perf_counter() - t0
                 with self._cv:
                     self._running = False
                     self._cv.notify_all()
