@@ -220,6 +220,7 @@ eval:  # evaluation after the run (dgslam.eval)
 output:  # what a run writes (dgslam.slam)
   dir: output/run  # output folder; scripts' --out overrides it
   save_every: 20  # frames between periodic writes of the trajectory so far (crash safety)
+  checkpoint_every: 1  # keyframes between checkpoints (RUN_DIR/checkpoint/, everything run_slam.py --resume needs to continue the run exactly; dgslam/slam/checkpoint.py); 0 = none (a Ctrl-C still writes one); removed when the run finishes
   mesh: true  # fuse a mesh from rendered depth/colour at the keyframe poses (Open3D TSDF)
   mesh_voxel: 0.02  # TSDF voxel size, metres
   mesh_trunc: 0.08  # TSDF truncation distance, metres

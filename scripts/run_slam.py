@@ -19,6 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from dgslam.config import ConfigError  # noqa: E402
 from dgslam.data.errors import DatasetError  # noqa: E402
+from dgslam.slam.checkpoint import CheckpointError  # noqa: E402
 from dgslam.slam.run import load_run_config, run_from_config  # noqa: E402
 from dgslam.utils.cli import add_override_argument  # noqa: E402
 
@@ -31,16 +32,20 @@ def main(argv=None) -> int:
     ap.add_argument("--ablation", action="append", default=[], metavar="FILE",
                     help="an override file applied on top of the config (configs/ablation/*.yaml); repeatable")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue the run in --out (or output.dir) from its last checkpoint, with the same config "
+                         "(refused, with the keys that differ, otherwise); the result equals an uninterrupted run's")
     args = ap.parse_intermixed_args(argv)
     try:
         cfg = load_run_config(args.config, args.overrides, args.ablation, args.out)
-        m = run_from_config(cfg, progress=not args.no_progress)
-    except (ConfigError, DatasetError) as e:
+        m = run_from_config(cfg, progress=not args.no_progress, resume=args.resume)
+    except (ConfigError, DatasetError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if m.get("status") == "interrupted":
-        print(f"interrupted after {m.get('frames')} frames: the trajectory so far, the map and metrics.json "
-              f"(status interrupted) are in {cfg.output.dir}", file=sys.stderr)
+        print(f"interrupted after {m.get('frames')} frames: the trajectory so far, the map, metrics.json (status "
+              f"interrupted) and a checkpoint are in {cfg.output.dir}; continue with the same command and --resume",
+              file=sys.stderr)
         return 130
     print(summary(m, cfg.output.dir))
     return 0

@@ -218,7 +218,11 @@ class Sequence:
                      depth_timestamp=rec.depth_timestamp)
 
     def __iter__(self) -> Iterator[Frame]:
-        for i in range(len(self)):
+        return self.frames_from(0)
+
+    def frames_from(self, start: int) -> Iterator[Frame]:
+        """The frames from sequence index ``start`` on, as ``for frame in seq`` gives them (a resumed run)."""
+        for i in range(max(0, int(start)), len(self)):
             try:
                 frame = self[i]
             except DatasetError as e:

@@ -176,6 +176,17 @@ class ClassicalUpdate:
         self._frames: dict[int, dict] = {}
         self._pairs: dict[tuple[int, int], dict] = {}  # (a, b) -> {target, weight [h,w,2], reflows, start [h,w,2]|None}
 
+    def __getstate__(self) -> dict:
+        # checkpoints (dgslam.slam.checkpoint): OpenCV's DIS object cannot be pickled; it holds no state between
+        # calls (no initial flow is passed), so a new one with the same preset computes the same flows
+        state = dict(self.__dict__)
+        state.pop("_dis_of", None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._dis_of = cv2.DISOpticalFlow_create(_PRESETS[self.cfg.preset])
+
     # ------------------------------------------------------------------ frames
     def add_frame(self, idx: int, image: Tensor, depth: Optional[Tensor]) -> None:
         """Cache frame ``idx``: grayscale (uint8 for DIS, float for residuals), gradients, depth at flow res."""

@@ -15,6 +15,7 @@ Layout::
 """
 from __future__ import annotations
 
+import json
 import logging
 import os
 import resource
@@ -53,14 +54,23 @@ def evenly_spread(ids: list[int], count: int) -> list[int]:
 class RunWriter:
     """Writes a run folder (see the module docstring); also attaches ``log.txt`` to the ``dgslam`` logger."""
 
-    def __init__(self, out_dir: str | os.PathLike, cfg: SLAMConfig):
+    def __init__(self, out_dir: str | os.PathLike, cfg: SLAMConfig, resume: bool = False):
         self.dir = Path(out_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.cfg = cfg
         self.t_start = time.perf_counter()
-        self.metrics: dict = {"status": "running"}
+        self.metrics: dict = {}
+        if resume:  # a resumed run keeps the counts of the first part and appends to its log
+            try:
+                old = json.loads((self.dir / "metrics.json").read_text(encoding="utf-8"))
+                self.metrics.update(old if isinstance(old, dict) else {})
+            except (OSError, ValueError):
+                pass
+            for k in ("error", "fps", "loop_s", "ate", "ate_rmse_m", "ate_error", "recon", "psnr", "ssim"):
+                self.metrics.pop(k, None)
+        self.metrics["status"] = "running"
         write_yaml_atomic(cfg, self.dir / "config.yaml")
-        self._handler = logging.FileHandler(self.dir / "log.txt", mode="w", encoding="utf-8")
+        self._handler = logging.FileHandler(self.dir / "log.txt", mode="a" if resume else "w", encoding="utf-8")
         self._handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
         level = getattr(logging, cfg.output.log_level.upper(), None)
         if not isinstance(level, int):

@@ -149,6 +149,56 @@ class DGSLAM:
         # the worker thread stops when this object goes away (or at interpreter exit) even if close() is never called
         weakref.finalize(self, self.worker.close, False)
         self.map_size = 0  # Gaussians after the last finished mapping task (readable while the worker runs)
+        self.keyframes_made = 0  # keyframes registered so far (checkpoints are taken every output.checkpoint_every)
+
+    # ------------------------------------------------------------------ checkpoints (dgslam/slam/checkpoint.py)
+    # what the mapping worker changes: pickled by the worker after the tasks submitted before the checkpoint
+    _MAP_SIDE = ("mapper", "keyframes", "tracker", "map_size")
+    # rebuilt by a resuming run, never pickled
+    _REBUILT = ("cfg", "device", "semantic", "worker", "threads")
+
+    def checkpoint(self, commit: Callable[[bytes, bytes, set], None], store) -> None:
+        """Take a checkpoint of the state after the frames stepped so far.
+
+        The loop's side (front end, mask window, trajectory, random generators) is pickled now; the map's side is
+        pickled by a mapping task queued behind the tasks already submitted, so it is the map those frames made.
+        ``commit(main_bytes, map_bytes, blob_names)`` then runs on the worker (in order with the other tasks).
+        ``store``: the :class:`dgslam.slam.checkpoint.BlobStore` large tensors go to.
+        """
+        from dgslam.slam import checkpoint as ck
+
+        main = {k: v for k, v in self.__dict__.items() if k not in self._MAP_SIDE + self._REBUILT}
+        main["timing"] = dict(self.timing)
+        main["_rng"] = (torch.get_rng_state(), np.random.get_state())
+        token = store.begin()
+        try:
+            main_bytes, names = ck.dumps(main, store, token)
+        except BaseException:
+            store.end(token)
+            raise
+
+        def task():
+            try:
+                map_bytes, map_names = ck.dumps({k: self.__dict__[k] for k in self._MAP_SIDE}, store, token)
+                commit(main_bytes, map_bytes, names | map_names)
+            finally:
+                store.end(token)
+
+        self.worker.submit(task, name=f"checkpoint after {self.num_frames} frames")
+
+    def restore(self, main_bytes: bytes, map_bytes: bytes, store) -> None:
+        """Continue from a checkpoint (:meth:`checkpoint`'s two parts): this object's state becomes the one saved;
+        the config, device, semantic provider and worker stay this object's own."""
+        from dgslam.slam import checkpoint as ck
+
+        self.worker.wait()
+        main = ck.loads(main_bytes, store, self.device)
+        rng_torch, rng_np = main.pop("_rng")
+        side = ck.loads(map_bytes, store, self.device)
+        self.__dict__.update(main)
+        self.__dict__.update(side)
+        torch.set_rng_state(rng_torch)
+        np.random.set_state(rng_np)
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -409,6 +459,7 @@ class DGSLAM:
         """A new keyframe joins the mask window (its depth, pose, mask and label ages); earlier masks are re-judged."""
         self._refresh_masks(depth, pose, masks)
         k = frame.index
+        self.keyframes_made += 1
         self.kf_order.append(k)
         self.kf_depth[k] = depth
         self.kf_pose[k] = pose

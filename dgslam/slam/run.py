@@ -16,6 +16,7 @@ import torch
 import yaml
 
 from dgslam.config import ConfigError
+from dgslam.slam import checkpoint
 from dgslam.slam.config import SLAMConfig, load_slam_config
 from dgslam.slam.outputs import RunWriter
 from dgslam.slam.pipeline import DGSLAM
@@ -63,21 +64,40 @@ def load_run_config(config: str | Path, overrides: Iterable[str] = (), ablations
     return load_slam_config(config, ov)
 
 
-def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, frontend_factory=None) -> dict:
+def read_resume_checkpoint(cfg: SLAMConfig) -> "checkpoint.Checkpoint":
+    """The checkpoint ``run_slam.py --resume`` continues from: the last one in ``cfg.output.dir``, refused (with the
+    keys that differ) when it was written with another config."""
+    from dgslam.config import to_dict
+
+    ck = checkpoint.read(cfg.output.dir)
+    diff = checkpoint.config_differences(ck.config, to_dict(cfg))
+    if diff:
+        raise checkpoint.CheckpointError(
+            f"cannot resume {cfg.output.dir}: its checkpoint was written with another config; keys that differ "
+            f"(checkpoint -> now): " + "; ".join(diff))
+    return ck
+
+
+def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, frontend_factory=None,
+                    resume: bool = False) -> dict:
     """Run DG-SLAM as ``cfg`` says; returns the final ``metrics.json`` content.
 
-    ``sequence`` replaces the loader (tests); ``frontend_factory`` replaces the front end (tests).
+    ``resume``: continue from the last checkpoint in ``cfg.output.dir`` (:class:`dgslam.slam.checkpoint.CheckpointError`
+    when there is none or its config differs). ``sequence`` replaces the loader (tests); ``frontend_factory`` replaces
+    the front end (tests).
     """
+    from dgslam.config import to_dict
     from dgslam.data import load_sequence
     from dgslam.masks.semantic import make_semantic_provider
 
     from dgslam.slam.prefetch import prefetch
 
     device = resolve_device(cfg.device)
+    ck = read_resume_checkpoint(cfg) if resume else None
     t_setup = time.perf_counter()
     seq = load_sequence(cfg.data) if sequence is None else sequence
     setup = {"sequence_s": time.perf_counter() - t_setup}
-    writer = RunWriter(cfg.output.dir, cfg)
+    writer = RunWriter(cfg.output.dir, cfg, resume=ck is not None)
     slam = None
     try:
         t1 = time.perf_counter()
@@ -85,6 +105,13 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
         torch.manual_seed(cfg.seed)
         np.random.seed(cfg.seed % (2**32))
         slam = DGSLAM(cfg, seq.intrinsics, device, semantic, frontend_factory=frontend_factory)
+        start, loop_before = 0, 0.0
+        if ck is not None:
+            slam.restore(ck.main, ck.worker, ck.store)
+            start, loop_before = ck.position, ck.loop_s
+            log.info("resumed from the checkpoint after %d frames (next frame: sequence index %d)", ck.frames, start)
+            writer.write_metrics(resumed_at_frame=ck.frames, resumes=int(writer.metrics.get("resumes", 0)) + 1)
+        saver = CheckpointSaver(cfg, to_dict(cfg), slam.keyframes_made, ck.store if ck is not None else None)
         setup["models_s"] = time.perf_counter() - t1
         t1 = time.perf_counter()
         setup["kernel"] = warm_up_renderer(cfg, device)
@@ -99,32 +126,39 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=len(seq), unit="frame", desc="DG-SLAM", dynamic_ncols=True)
+            bar = tqdm(total=len(seq), initial=start, unit="frame", desc="DG-SLAM", dynamic_ncols=True)
         t0 = time.perf_counter()
+        n0 = slam.num_frames
         stop = _FirstInterrupt()
+        position = start
         with stop:
-            for frame in prefetch(frames_only(seq), cfg.slam.prefetch_frames):
+            for frame in prefetch(frames_only(seq, start), cfg.slam.prefetch_frames):
                 slam.step(frame)
+                position = int(frame.index) + 1
                 writer.progress(slam)
+                saver.after_frame(slam, position, loop_before + time.perf_counter() - t0)
                 if stop.requested:
                     break
                 if bar is not None:
                     el = time.perf_counter() - t0
-                    bar.set_postfix(fps=f"{slam.num_frames / max(el, 1e-9):.2f}", kf=len(slam.kf_order),
+                    bar.set_postfix(fps=f"{(slam.num_frames - n0) / max(el, 1e-9):.2f}", kf=len(slam.kf_order),
                                     gaussians=slam.map_size, refresh=False)
                     bar.update(1)
         if stop.requested:
             if bar is not None:
                 bar.close()
+            if slam.num_frames:
+                saver.save(slam, position, loop_before + time.perf_counter() - t0)
             writer.interrupted(slam)
             return writer.metrics
         result = slam.finish(prefetch(frames_only(seq), cfg.slam.prefetch_frames))
-        loop_s = time.perf_counter() - t0
+        loop_s = loop_before + time.perf_counter() - t0
         if bar is not None:
             bar.close()
         writer.final(result, slam.num_frames, loop_s)
         evaluate_run(writer, seq)
         writer.write_metrics(status="done")
+        checkpoint.remove(writer.dir)  # the run is complete: nothing left to resume
         return writer.metrics
     except BaseException as e:
         if slam is not None:
@@ -135,6 +169,34 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
         if slam is not None:
             slam.close(wait=False)
         writer.close()
+
+
+class CheckpointSaver:
+    """Takes a checkpoint of the run every ``output.checkpoint_every`` keyframes (and on request: Ctrl-C).
+
+    The commit runs on the mapping worker after the map has caught up with the frames (dgslam.slam.pipeline.DGSLAM.
+    checkpoint), so in a pipelined run the loop does not wait for it.
+    """
+
+    def __init__(self, cfg: SLAMConfig, config: dict, keyframes_made: int, store=None):
+        self.every = int(cfg.output.checkpoint_every)
+        self.folder = checkpoint.folder_of(cfg.output.dir)
+        self.config = config
+        self.store = store if store is not None else checkpoint.BlobStore(self.folder / "blobs")
+        self._last = keyframes_made  # DGSLAM.keyframes_made at the last checkpoint (or the start)
+
+    def after_frame(self, slam: DGSLAM, position: int, loop_s: float) -> None:
+        if self.every > 0 and slam.keyframes_made - self._last >= self.every:
+            self.save(slam, position, loop_s)
+
+    def save(self, slam: DGSLAM, position: int, loop_s: float) -> None:
+        self._last = slam.keyframes_made
+        frames = slam.num_frames
+
+        def commit(main: bytes, side: bytes, names: set) -> None:
+            checkpoint.write(self.folder, self.store, self.config, position, frames, loop_s, main, side, names)
+
+        slam.checkpoint(commit, self.store)
 
 
 class _FirstInterrupt:
@@ -240,10 +302,12 @@ def recon_against_observed(out: Path, seq, gt_geom: Path, align, stride: int = R
     return res
 
 
-def frames_only(seq):
-    """The frames of a sequence, nothing else (the pipeline's only input)."""
-    for frame in seq:
-        yield frame
+def frames_only(seq, start: int = 0):
+    """The frames of a sequence from sequence index ``start`` on, nothing else (the pipeline's only input)."""
+    frames = seq.frames_from(start) if (start and hasattr(seq, "frames_from")) else iter(seq)
+    for frame in frames:
+        if int(frame.index) >= start:
+            yield frame
 
 
 def evaluate_run(writer: RunWriter, seq) -> None:
