@@ -28,6 +28,7 @@ data:  # dataset loading (dgslam.data)
   synthetic_frames: -1  # synthetic only: frames to generate; -1 = the preset's count
   synthetic_overrides: []  # synthetic only: generator overrides, key.sub=value
   cache_dir: ~/.cache/dgslam  # synthetic only: where generated sequences are kept
+  faults: []  # faults injected into the loaded frames, for reliability tests and scripts/bench_recovery.py (dgslam/data/faults.py): KIND:FIRST-LAST with KIND drop|blackout|black|zero_depth|cover, repeat:I:N, time_back:I; ground truth untouched; [] = none
 masks:  # motion masks (dgslam.masks), paper 3.2
   use_depth_warp: true  # depth-warp masks between keyframes (paper eq. 5)
   use_semantic: true  # unite with the semantic prior (paper eq. 6)
@@ -147,6 +148,23 @@ tracking:  # fine Gaussian tracking (dgslam.tracking), paper 3.3
   fusion: evidence  # with the front end: evidence = the fine pose is followed from the coarse one only as far as the front end's flow residual of the keyframe allows (fusion_flow_tolerance; Frontend.pose_cost); fine = an accepted fine pose replaces the coarse one (the paper's fixed order)
   fusion_steps: 4  # evidence: points tried on the geodesic coarse -> fine (t = 1, (n-1)/n, ..., 1/n; up to 2 renders each)
   fusion_flow_tolerance: 0.1  # evidence: the keyframe's weighted flow residual may rise by at most this fraction over its value at the coarse pose
+recovery:  # tracking loss: unusable frames, pose checks, relocalisation (dgslam.tracking.recovery)
+  enabled: true  # detect tracking loss, stop tracking and mapping while lost, relocalise against the mapped keyframes (dgslam/tracking/recovery.py); false = every frame is tracked whatever happens
+  min_valid_depth: 0.2  # a frame is usable only when at least this fraction of its pixels has valid depth
+  min_image_std: 0.03  # ... and the standard deviation of its grey levels ([0, 1]) is at least this (black, covered, blacked-out frames fall below)
+  check_stride: 4  # pixels between the samples of the consistency check (working resolution)
+  depth_tolerance: 0.05  # a sample agrees with the keyframe when its depth there is within this fraction of the keyframe's depth ...
+  depth_tolerance_min: 0.03  # ... or within this many metres, whichever is larger
+  min_overlap: 0.15  # lost when fewer than this fraction of the frame's static depth samples land inside the reference keyframe on valid static depth
+  min_consistent: 0.5  # lost when fewer than this fraction of the samples that land there agree with its depth
+  min_fine_reliable: 0.0  # keyframes: lost when fine tracking ran and found less than this fraction of the image static and reliable against the map; 0 = not used (the default: a keyframe that looks mostly at unmapped space has a low fraction too, and the consistency check already catches a wrong pose)
+  candidates: 4  # relocalisation: keyframes tried per frame (most similar thumbnails first; the last good keyframe always among them)
+  thumbnail: 32  # relocalisation: thumbnail width in pixels for the similarity ranking (zero-mean, unit-norm grey)
+  ransac_iters: 200  # relocalisation: RANSAC samples of the rigid fit
+  ransac_threshold: 0.05  # relocalisation: metres; a correspondence is an inlier when the fit moves it this close to its match
+  min_inliers: 30  # relocalisation: a fit needs at least this many inlier correspondences ...
+  min_inlier_fraction: 0.3  # ... and at least this fraction of the correspondences the flow gave
+  confirm_consistent: 0.6  # relocalisation: the fitted pose must pass the consistency check against its keyframe with at least this agreement (and min_overlap)
 mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   iters: 40  # optimisation iterations per keyframe (paper: 40)
   first_iters: 200  # optimisation iterations of the first keyframe (the initialisation: new Gaussians start at init_opacity and need more steps to become opaque, as MonoGS's and SplaTAM's longer initial mapping)

@@ -21,6 +21,7 @@ from dgslam.config import ConfigError  # noqa: E402
 from dgslam.data.errors import DatasetError  # noqa: E402
 from dgslam.slam.checkpoint import CheckpointError  # noqa: E402
 from dgslam.slam.run import load_run_config, run_from_config  # noqa: E402
+from dgslam.slam.worker import MappingWorkerError  # noqa: E402
 from dgslam.utils.cli import add_override_argument  # noqa: E402
 
 
@@ -36,12 +37,21 @@ def main(argv=None) -> int:
                     help="continue the run in --out (or output.dir) from its last checkpoint, with the same config "
                          "(refused, with the keys that differ, otherwise); the result equals an uninterrupted run's")
     args = ap.parse_intermixed_args(argv)
+    cfg = None
     try:
         cfg = load_run_config(args.config, args.overrides, args.ablation, args.out)
         m = run_from_config(cfg, progress=not args.no_progress, resume=args.resume)
     except (ConfigError, DatasetError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except (OSError, MappingWorkerError) as e:  # an output write failed (disk full, file too large, read-only)
+        cause = e.__cause__ if isinstance(e, MappingWorkerError) and e.__cause__ is not None else e
+        if not isinstance(cause, OSError) or cfg is None:
+            raise
+        print(f"error: {e}: {cause}\n(the run stopped; every file left in {cfg.output.dir} is complete, metrics.json "
+              f"says status failed where it could be written, and the last checkpoint is resumable with --resume)",
+              file=sys.stderr)
+        return 1
     if m.get("status") == "interrupted":
         print(f"interrupted after {m.get('frames')} frames: the trajectory so far, the map, metrics.json (status "
               f"interrupted) and a checkpoint are in {cfg.output.dir}; continue with the same command and --resume",

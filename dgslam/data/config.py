@@ -31,3 +31,4 @@ class DataConfig:
     synthetic_frames: int = -1  # synthetic only: frames to generate; -1 = the preset's count
     synthetic_overrides: list[str] = field(default_factory=list)  # synthetic only: generator overrides, key.sub=value
     cache_dir: str = "~/.cache/dgslam"  # synthetic only: where generated sequences are kept
+    faults: list[str] = field(default_factory=list)  # faults injected into the loaded frames, for reliability tests and scripts/bench_recovery.py (dgslam/data/faults.py): KIND:FIRST-LAST with KIND drop|blackout|black|zero_depth|cover, repeat:I:N, time_back:I; ground truth untouched; [] = none

@@ -20,6 +20,13 @@ def sequence_path(cfg: DataConfig) -> Path:
 
 
 def load_sequence(cfg: DataConfig) -> Sequence:
+    """The sequence ``cfg`` names, with ``data.faults`` applied (dgslam.data.faults)."""
+    from dgslam.data.faults import with_faults
+
+    return with_faults(_load(cfg), list(cfg.faults))
+
+
+def _load(cfg: DataConfig) -> Sequence:
     """Open the sequence ``cfg`` names (images are read lazily, frame by frame).
 
     ``dataset: synthetic`` generates (or reuses) a TUM-layout folder through

@@ -20,6 +20,7 @@ the CPU (no randomness; ties broken by stable sorts).
 from __future__ import annotations
 
 import bisect
+import copy
 import threading
 import time
 from collections import defaultdict
@@ -114,6 +115,8 @@ class Frontend:
         self.pinned: set[int] = set()  # keyframes whose poses the BAs hold fixed (pin_keyframe)
         self._prev_cw: list[Tensor] = []  # the last two tracked poses (motion model)
         self.timings: dict[str, float] = defaultdict(float)  # seconds: flow, ba, other
+        self.undoable = False  # keep what undo_last() needs (the SLAM loop's tracking-loss check sets it)
+        self._undo: Optional[dict] = None
 
     # ------------------------------------------------------------------ public API
     def track(
@@ -145,6 +148,7 @@ class Frontend:
         self.op.add_frame(idx, image, depth)
         self.timings["flow"] += time.perf_counter() - tf
 
+        self._undo = None
         if not self.kf_order:
             pose = torch.eye(4, dtype=F64, device=self.device)
             self._add_keyframe(idx, pose, disp_sens, disp_init, mask_cells, init_disp=None)
@@ -152,6 +156,8 @@ class Frontend:
         else:
             last = self.kf_order[-1]
             tf = time.perf_counter()
+            undo = {"idx": idx, "frames": len(self.frames), "prev_cw": list(self._prev_cw),
+                    "last_flow": self.filter.last_flow} if self.undoable else None
             admit = self.filter.admit(self.op, last, idx)
             gap = self.cfg.max_keyframe_gap
             # frames tracked since the last keyframe, this one included (self.frames is sorted)
@@ -159,13 +165,66 @@ class Frontend:
             self.timings["flow"] += time.perf_counter() - tf
             init = self._predict_pose()
             if admit:
+                if undo is not None:  # a keyframe's BA moves the window: keep a copy of everything it changes
+                    undo["state"] = self._snapshot()
                 result = self._track_keyframe(idx, init, disp_sens, disp_init, mask_cells, mask_callback)
             else:
                 result = self._track_non_keyframe(idx, last, init, mask_cells)
+            self._undo = undo
         spent = time.perf_counter() - t_start
         self.timings["other"] += spent - (self.timings["flow"] - flow0) - (self.timings["ba"] - ba0)
         self.timings["frames"] += 1
         return result
+
+    def _snapshot(self) -> dict:
+        """A deep copy of the mutable state (a DROID network is shared, not copied)."""
+        skip = ("cfg", "device", "intr", "gintr", "params", "timings", "_undo", "undoable")
+        state = {k: v for k, v in self.__dict__.items() if k not in skip}
+        memo = {}
+        net = getattr(self.op, "net", None)
+        if net is not None:
+            memo[id(net)] = net
+        return copy.deepcopy(state, memo)
+
+    def undo_last(self) -> None:
+        """Forget the frame of the last :meth:`track` as if it had never been seen (the SLAM loop judged its pose
+        lost; needs ``undoable`` set before that track; not for the first frame)."""
+        u = self._undo
+        if u is None:
+            raise RuntimeError("frontend: nothing to undo (undoable not set, the first frame, or undone already)")
+        self._undo = None
+        idx = u["idx"]
+        if "state" in u:  # a keyframe: the state from before its BA (its features were already in the operator)
+            self.__dict__.update(u["state"])
+            self.op.remove_frame(idx)
+        else:
+            del self.frames[u["frames"]:]
+            self.pose_now.pop(idx, None)
+            self.anchors.pop(idx, None)
+            self._prev_cw = u["prev_cw"]
+        self.filter.last_flow = u["last_flow"]
+
+    def relocalise(self, frame: Frame, pose_c2w: Tensor, static_mask: Optional[Tensor] = None) -> TrackResult:
+        """Start again at ``frame`` from a pose found by relocalisation (``[4, 4]`` camera-to-world) after tracking
+        was lost: the frame becomes a keyframe, pinned (it fixes where what follows lies), and the motion model starts
+        from rest. Later keyframes get edges to it and, by the usual proximity rule, to the keyframes before the loss."""
+        idx = int(frame.index)
+        if self.frames and idx <= self.frames[-1]:
+            raise ValueError(f"frontend: frame index {idx} after {self.frames[-1]}; indices must increase")
+        image, depth = self._prepare(frame)
+        mask_cells = self._mask_cells(static_mask, idx)
+        disp_sens, disp_init = depth_to_cell_disparity(
+            depth, self.cfg.depth_cell_min_valid, self.cfg.depth_cell_max_spread, self.cfg.min_depth
+        )
+        self.op.add_frame(idx, image, depth)
+        pose_cw = se3.inverse(pose_c2w.to(F64)).to(self.device)
+        self._add_keyframe(idx, pose_cw, disp_sens.to(F64), disp_init.to(F64), mask_cells, init_disp=None)
+        self.pinned.add(idx)
+        self._prev_cw = []
+        self.filter.last_flow = 0.0
+        self._undo = None
+        self._release_old_frames()
+        return self._finish(idx, pose_cw, True, idx, 0.0)
 
     def keyframe_ids(self) -> list[int]:
         """Frame indices of the keyframes of the current window (oldest first)."""

@@ -5,7 +5,9 @@ Layout::
     config.yaml          the resolved config (every key)
     log.txt              the run's log (tracking fallbacks, Gaussian-cap warnings, ...)
     metrics.json         status (running | evaluating | failed | done), counts, timing, peak memory; ATE/recon/render metrics
-    traj_est.txt         every frame's camera-to-world pose, TUM format (while running: the online poses so far)
+    traj_est.txt         every tracked frame's camera-to-world pose, TUM format (while running: the online poses so far);
+                         frames with no pose are left out: those lost (tracking loss; metrics.json frames_lost, losses
+                         as [first, last] frame) and those whose time stamp went back (frames_skipped)
     traj_keyframes.txt   the keyframes' poses, TUM format
     map.ply              the Gaussian map, 3DGS PLY layout
     mesh.ply             TSDF fusion of rendered depth/colour at the keyframe poses
@@ -99,7 +101,8 @@ class RunWriter:
         if every > 0 and n % every == 0:
             t, P = slam.current_trajectory()
             self.write_trajectory(t, P)
-            self.write_metrics(frames=n, keyframes=len(slam.kf_order), num_gaussians=slam.map_size, partial=True)
+            self.write_metrics(frames=n, keyframes=len(slam.kf_order), num_gaussians=slam.map_size, partial=True,
+                               **slam.loss_summary())
 
     def _write_partial(self, slam) -> None:
         """The online trajectory so far and the map as it is (the caller makes the map stable first)."""
@@ -113,6 +116,8 @@ class RunWriter:
         """Write what was done before ``exc``: the online trajectory, the map so far, the error."""
         try:
             self._write_partial(slam)
+            if slam is not None:
+                self.metrics.update(slam.loss_summary())
             self.write_metrics(status="failed", error=f"{type(exc).__name__}: {exc}", partial=True,
                                frames=0 if slam is None else slam.num_frames)
         except Exception as e2:  # never hide the original error
@@ -126,6 +131,8 @@ class RunWriter:
         if n:
             slam.sync()
         self._write_partial(slam)
+        if slam is not None:
+            self.write_metrics(**slam.loss_summary())
         self.write_metrics(status="interrupted", partial=True, frames=n,
                            keyframes=0 if slam is None else len(slam.kf_order),
                            num_gaussians=0 if slam is None else slam.map_size)
@@ -177,6 +184,8 @@ class RunWriter:
             },
             mean_dynamic_fraction=float(np.mean([k.dynamic_fraction for k in result.keyframes])) if result.keyframes else None,
             run_wall_s=wall, **mesh_info,
+            frames_lost=len(result.frames_lost), relocalisations=result.relocalisations, losses=result.losses,
+            frames_skipped=len(result.frames_skipped), pose_check_failures=result.pose_check_failures,
         )
 
     def _keyframe_images(self, mapper, ids: list[int], preview: list[int]) -> None:

@@ -54,6 +54,7 @@ from dgslam.slam.retime import body_velocity, retime_depth
 from dgslam.slam.config import SLAMConfig
 from dgslam.slam.worker import MappingWorker
 from dgslam.tracking.fine import FineTracker, TrackingResult
+from dgslam.tracking.recovery import Relocaliser, depth_consistency, frame_usable, thumbnail
 from dgslam.utils.threads import set_torch_threads, thread_plan
 
 Tensor = torch.Tensor
@@ -89,6 +90,11 @@ class SLAMResult:
     keyframes: list[KeyframeInfo]
     dynamic_masks: dict[int, Tensor]
     timing: dict[str, float] = field(default_factory=dict)
+    frames_lost: list[int] = field(default_factory=list)  # frames with no pose (tracking lost; not in ``poses``)
+    losses: list[list[int]] = field(default_factory=list)  # [first, last] frame of each loss
+    relocalisations: int = 0
+    frames_skipped: list[int] = field(default_factory=list)  # frames dropped because their time stamp went back
+    pose_check_failures: int = 0  # tracked poses that failed the consistency check
 
 
 def crop_to_multiple(frame: Frame, multiple: int = 8) -> Frame:
@@ -150,6 +156,17 @@ class DGSLAM:
         weakref.finalize(self, self.worker.close, False)
         self.map_size = 0  # Gaussians after the last finished mapping task (readable while the worker runs)
         self.keyframes_made = 0  # keyframes registered so far (checkpoints are taken every output.checkpoint_every)
+        # tracking loss (recovery): frames with no pose, loss intervals [first, last frame], relocalisations
+        self.lost = False
+        self.frames_lost: list[int] = []
+        self.losses: list[list[int]] = []
+        self.relocalisations = 0
+        self.pose_check_failures = 0  # tracked poses that failed the consistency check (then relocalised or lost)
+        self._in_loss = False  # the last frame got no pose
+        self.frames_skipped: list[int] = []  # frames whose time stamp did not advance
+        self._last_seen: Optional[tuple[int, float]] = None  # (index, time stamp) of the last frame accepted
+        self._reloc = Relocaliser(cfg.recovery)
+        self._thumbs: dict[int, Tensor] = {}  # mapped keyframe -> thumbnail (relocalisation ranking)
 
     # ------------------------------------------------------------------ checkpoints (dgslam/slam/checkpoint.py)
     # what the mapping worker changes: pickled by the worker after the tasks submitted before the checkpoint
@@ -266,15 +283,130 @@ class DGSLAM:
         pos = self.num_frames
         if frame.index in self.position:
             raise ValueError(f"frame index {frame.index} ({frame.name}) was already tracked")
+        if self._last_seen is not None and not float(frame.timestamp) > self._last_seen[1]:
+            log.warning("frame %d (%s): time stamp %.6f is not after frame %d's %.6f: frame skipped", frame.index,
+                        frame.name, frame.timestamp, self._last_seen[0], self._last_seen[1])
+            self.frames_skipped.append(int(frame.index))
+            return
+        self._last_seen = (int(frame.index), float(frame.timestamp))
         self.position[frame.index] = pos
         frame = self._retime(frame)
         rgb = torch.from_numpy(np.ascontiguousarray(frame.rgb)).to(self.device, torch.float32).permute(2, 0, 1).contiguous()
         depth = torch.from_numpy(np.ascontiguousarray(frame.depth)).to(self.device, torch.float32)
         sem = self._semantic(frame)
+        rc = self.cfg.recovery
+        if rc.enabled:
+            usable, why = frame_usable(rgb, depth, rc)
+            if not usable:
+                self._lose(frame, f"unusable frame: {why}", relocalise=False)
+                return
+            if self.lost:
+                if not self._relocalise(pos, frame, rgb, depth, sem):
+                    self._lose(frame, "not relocalised yet")
+                else:
+                    self._in_loss = False
+                return
         if self.frontend is not None:
             self._step_frontend(pos, frame, rgb, depth, sem)
         else:
             self._step_constant_velocity(pos, frame, rgb, depth, sem)
+        if frame.index in self.position:  # the frame got a pose
+            self._in_loss = False
+
+    # ------------------------------------------------------------------ tracking loss (dgslam/tracking/recovery.py)
+    def _lose(self, frame: Frame, why: str, relocalise: bool = True) -> None:
+        """``frame`` gets no pose: it is left out of the trajectory and counted in ``frames_lost`` (a run of such
+        frames is one entry of ``losses``). ``relocalise``: its pose failed a check, so tracking is lost: the next
+        usable frames go to the relocaliser (no tracking, no mapping) until one is matched. An unusable frame
+        (``relocalise=False``) only has no pose: the next usable frame is tracked as usual, and checked."""
+        self.position.pop(frame.index, None)
+        self.frames_lost.append(int(frame.index))
+        first = not self._in_loss
+        if first:
+            self.losses.append([int(frame.index), int(frame.index)])
+        self.losses[-1][1] = int(frame.index)
+        self._in_loss = True
+        if relocalise and not self.lost:
+            self.lost = True
+            log.warning("tracking lost at frame %d (%s, t=%.3f): %s; no poses and no mapping until relocalised",
+                        frame.index, frame.name, frame.timestamp, why)
+        elif first:
+            log.warning("frame %d (%s, t=%.3f) has no pose: %s", frame.index, frame.name, frame.timestamp, why)
+        else:
+            log.debug("frame %d has no pose: %s", frame.index, why)
+
+    def _lose_or_relocalise(self, pos: int, frame: Frame, rgb: Tensor, depth: Tensor, sem: Optional[Tensor],
+                            why: str) -> None:
+        """A tracked pose failed a check: try to relocalise this very frame; else it is lost."""
+        log.warning("frame %d (%s): %s; relocalising", frame.index, frame.name, why)
+        self.pose_check_failures += 1
+        if not self._relocalise(pos, frame, rgb, depth, sem):
+            self._lose(frame, why)
+
+    def _check(self, depth: Tensor, sem: Optional[Tensor], pose: Tensor):
+        """The consistency of a tracked pose with the last registered keyframe (None: nothing to check against)."""
+        if not self.kf_order:
+            return None
+        k = self.kf_order[-1]
+        if k not in self.kf_depth:
+            return None
+        return depth_consistency(depth, None if sem is None else ~sem, pose, self.kf_depth[k],
+                                 ~self.dynamic_masks[k], self._pose_of_kf(k), self.intr, self.intr, self.cfg.recovery)
+
+    def _relocalise(self, pos: int, frame: Frame, rgb: Tensor, depth: Tensor, sem: Optional[Tensor]) -> bool:
+        """While lost: match the frame against the mapped keyframes (:class:`Relocaliser`); on a confirmed match
+        the front end (or the motion model) starts again from the pose, the frame becomes a keyframe and is mapped."""
+        rc = self.cfg.recovery
+        t0 = time.perf_counter()
+        self._wait_for_map()
+        mapper = self.mapper
+        if not mapper.order:
+            return False
+        for k in mapper.order:
+            if k not in self._thumbs:
+                self._thumbs[k] = thumbnail(mapper.keyframes[k].rgb, rc.thumbnail)
+        static = torch.ones_like(depth, dtype=torch.bool) if sem is None else ~sem
+        r, d, s = downscale_images(rgb, depth, static, self.cfg.mapping.downscale)
+        best = None
+        last_good = self.kf_order[-1] if self.kf_order and self.kf_order[-1] in mapper.keyframes else None
+        for k in self._reloc.rank(r, {q: self._thumbs[q] for q in mapper.order}, always=last_good):
+            kf = mapper.keyframes[k]
+            m = self._reloc.match(r, d, s, kf.rgb, kf.depth, kf.static, kf.pose_c2w, mapper.intr, seed=int(frame.index))
+            if m is None:
+                continue
+            pose, inliers = m
+            chk = depth_consistency(d, s, pose, kf.depth, kf.static, kf.pose_c2w, mapper.intr, mapper.intr, rc)
+            log.debug("frame %d against keyframe %d: %d inliers, %s", frame.index, k, inliers, chk)
+            if chk.passes(rc, rc.confirm_consistent) and (best is None or chk.consistent > best[3].consistent):
+                best = (pose, k, inliers, chk)
+        self.timing["tracking"] += time.perf_counter() - t0
+        if best is None:
+            return False
+        pose, k, inliers, chk = best
+        tracking = None
+        if self.cfg.tracking.enabled:
+            tracking = self._fine(frame.index, rgb, depth, static, pose)
+            if tracking.refined:
+                pose = tracking.pose_c2w
+        self.lost = False
+        self.relocalisations += 1
+        log.warning("relocalised at frame %d (%s) against keyframe %d: %d inlier matches, %s%s; tracking and mapping "
+                    "resume", frame.index, frame.name, k, inliers, chk,
+                    ", refined against the map" if tracking is not None and tracking.refined else "")
+        self.position[frame.index] = pos
+        self.timestamps.append(float(frame.timestamp))
+        self.online_poses.append(pose)
+        res = self._motion_mask(depth, pose, sem, key=frame.index)
+        if self.frontend is not None:
+            self._settle_pending()
+            self.frontend.relocalise(frame, pose, ~res.fused)
+            self._sync_frontend_poses()
+        else:
+            self.cv = ConstantVelocity()
+            self.cv.update(pose)
+        self._register(frame, depth, res, pose)
+        self._map(frame, rgb, depth, res, pose, pose.clone(), tracking)
+        return True
 
     def _retime(self, frame: Frame) -> Frame:
         """``data.retime_depth``: the frame's depth moved to its colour instant (dgslam.slam.retime)."""
@@ -310,9 +442,18 @@ class DGSLAM:
             # the keyframe this frame will be placed against, re-judged with the frame as a later view: what has moved
             # away since the keyframe was made leaves its cells (the first keyframe has no other way to get a mask)
             self._refresh_masks(depth, pred, res0, keyframes=self.kf_order[-1:])
+        rc = self.cfg.recovery
+        self.frontend.undoable = rc.enabled
         tr = self.frontend.track(frame, static_mask=static0, mask_callback=mask_callback)
         self.timing["frontend"] += time.perf_counter() - t0 - (self.timing["masks"] - m0)
         pose = torch.as_tensor(tr.pose_c2w).to(torch.float64).cpu()
+        if rc.enabled and self.kf_order:
+            chk = self._check(depth, sem, pose)
+            if chk is not None and not chk.passes(rc):
+                self.frontend.undo_last()
+                self._lose_or_relocalise(pos, frame, rgb, depth, sem,
+                                         f"pose inconsistent with keyframe {self.kf_order[-1]} ({chk})")
+                return
         self.timestamps.append(float(frame.timestamp))
         self.online_poses.append(pose)
         if not tr.is_keyframe:
@@ -326,6 +467,13 @@ class DGSLAM:
         tracking = None
         if self.cfg.tracking.enabled and self._wait_for_map() > 0:
             tracking = self._fine(frame.index, rgb, depth, ~res.fused, pose)
+            if rc.enabled and tracking.reliable_fraction < rc.min_fine_reliable and self.kf_order:
+                self.frontend.undo_last()
+                self.timestamps.pop()
+                self.online_poses.pop()
+                self._lose_or_relocalise(pos, frame, rgb, depth, sem, f"fine tracking found {100 * tracking.reliable_fraction:.1f} % of the image reliable "
+                                  f"against the map (< recovery.min_fine_reliable)")
+                return
             if tracking.refined and self.cfg.tracking.fusion == "evidence":
                 self._fuse(frame.index, coarse, tracking)
             if tracking.refined:
@@ -386,6 +534,12 @@ class DGSLAM:
         if self.cfg.tracking.enabled and self._wait_for_map() > 0:
             tracking = self._fine(frame.index, rgb, depth, ~res.fused, coarse)
             pose = tracking.pose_c2w
+        if self.cfg.recovery.enabled:
+            chk = self._check(depth, sem, pose)
+            if chk is not None and not chk.passes(self.cfg.recovery):
+                self._lose_or_relocalise(pos, frame, rgb, depth, sem,
+                                         f"pose inconsistent with keyframe {self.kf_order[-1]} ({chk})")
+                return
         self.cv.update(pose)
         self.timestamps.append(float(frame.timestamp))
         self.online_poses.append(pose)
@@ -563,7 +717,17 @@ class DGSLAM:
             timestamps=np.asarray(self.timestamps), poses=poses, keyframe_indices=kf_idx,
             keyframe_poses=poses[kf_idx] if kf_idx else np.zeros((0, 4, 4)), mapper=self.mapper,
             keyframes=self.keyframes, dynamic_masks=self.dynamic_masks, timing=dict(self.timing),
+            frames_lost=list(self.frames_lost), losses=[list(x) for x in self.losses],
+            relocalisations=self.relocalisations, frames_skipped=list(self.frames_skipped),
+            pose_check_failures=self.pose_check_failures,
         )
+
+    def loss_summary(self) -> dict:
+        """``metrics.json``'s tracking-loss counts so far."""
+        return {"frames_lost": len(self.frames_lost), "relocalisations": self.relocalisations,
+                "losses": [list(x) for x in self.losses], "lost_now": self.lost,
+                "pose_check_failures": self.pose_check_failures,
+                "frames_skipped": len(self.frames_skipped)}
 
 
 def run_pipeline(frames: Iterable[Frame], intrinsics: Intrinsics, cfg: SLAMConfig, device: torch.device,

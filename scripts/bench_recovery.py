@@ -1,0 +1,122 @@
+#!/usr/bin/env python
+"""Tracking loss and recovery: each scenario's sequence clean, with its fault and recovery on, with its fault and
+recovery off (``recovery.enabled=false``); ATE (SE(3)), rendering PSNR, frames lost and relocalisations.
+
+The ATE of a run with lost frames is over the frames it gave a pose; "clean, same frames" is the clean run's ATE over
+exactly those frames (its trajectory filtered to their time stamps), so the two compare like for like.
+
+Scenarios (``--scenarios``, comma-separated):
+
+* ``tum_gap``: fr1/rpy head100 (real Kinect) with 28 frames dropped (50-77): the camera swings away and back during
+  the gap and comes back over mapped space;
+* ``tum_gap_away``: the same with frames 30-57 dropped: after the gap the camera looks at space the map has not seen
+  (about 75 deg away), so no relocalisation is possible until it turns back;
+* ``blackout``: synthetic walking_xyz, 150 frames, 2 s (60 frames, 60-119) of empty colour and depth;
+* ``cover``: synthetic walking_xyz, 150 frames, a hand over the lens for 1 s (frames 60-89).
+
+Usage:
+  python scripts/bench_recovery.py --json output/bench_recovery.json
+  python scripts/bench_recovery.py --scenarios blackout,cover
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from dgslam.slam.bench import ROOT, TUM_OVERRIDES, fmt, run_one  # noqa: E402
+from dgslam.utils.io import write_json_atomic  # noqa: E402
+
+SHARED = ROOT.parent / "shared" / "data"
+SYNTH = ROOT / "configs" / "synthetic_slam" / "walking_xyz.yaml"
+BASE = ROOT / "configs" / "base.yaml"
+
+
+def scenarios() -> dict[str, tuple[Path, list[str], list[str]]]:
+    """name -> (config, overrides of the sequence, the fault's overrides)."""
+    head = SHARED / "tum_fr1_rpy_head100"
+    tum = TUM_OVERRIDES + [f"data.sequence={head}", "data.camera='fr1'", "masks.semantic.provider=none"]
+    syn = ["data.synthetic_frames=150"]
+    return {
+        "tum_gap": (BASE, tum, ["data.faults=[drop:50-77]"]),
+        "tum_gap_away": (BASE, tum, ["data.faults=[drop:30-57]"]),
+        "blackout": (SYNTH, syn, ["data.faults=[blackout:60-119]"]),
+        "cover": (SYNTH, syn, ["data.faults=[cover:60-89]"]),
+    }
+
+
+def ate_on_frames(clean_dir: Path, fault_dir: Path, cfg_path: Path, overrides: list[str]):
+    """The clean run's ATE RMSE (m) over the time stamps the fault run has poses for."""
+    from dgslam.data import load_sequence
+    from dgslam.eval import ate, read_trajectory
+    from dgslam.eval.trajectory import Trajectory
+    from dgslam.slam.run import load_run_config
+
+    cfg = load_run_config(cfg_path, overrides)
+    seq = load_sequence(cfg.data)
+    gt = Trajectory.from_ground_truth(seq.ground_truth)
+    clean = read_trajectory(clean_dir / "traj_est.txt")
+    keep = set(read_trajectory(fault_dir / "traj_est.txt").timestamps.round(6).tolist())
+    sel = [i for i, t in enumerate(clean.timestamps.round(6).tolist()) if t in keep]
+    sub = Trajectory(clean.timestamps[sel], clean.poses[sel])
+    return ate(gt, sub, align=cfg.eval.align, max_dt=cfg.eval.max_dt).stats["rmse"]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenarios", default="tum_gap,tum_gap_away,blackout,cover")
+    ap.add_argument("--out", type=Path, default=ROOT / "output" / "bench_recovery")
+    ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--timeout", type=float, default=3600)
+    args = ap.parse_args(argv)
+    table = scenarios()
+    rows = []
+    clean_done: dict[str, dict] = {}
+    for name in [s for s in args.scenarios.split(",") if s]:
+        if name not in table:
+            ap.error(f"unknown scenario {name!r} (known: {', '.join(table)})")
+        cfg, seq_ov, fault = table[name]
+        key = f"{cfg}|{seq_ov}"
+        if key not in clean_done:
+            print(f"[bench_recovery] clean run for {name} ...", flush=True)
+            clean_done[key] = run_one("full", f"clean_{name}", cfg, seq_ov, args.out, args.timeout)
+        clean = clean_done[key]
+        for label, extra in (("recovery", []), ("no recovery", ["recovery.enabled=false"])):
+            print(f"[bench_recovery] {name}: fault, {label} ...", flush=True)
+            r = run_one("full", f"{name}_{label.replace(' ', '_')}", cfg, seq_ov + fault + extra, args.out, args.timeout)
+            import json
+
+            m = json.loads((Path(r["out"]) / "metrics.json").read_text()) if (Path(r["out"]) / "metrics.json").is_file() else {}
+            same = None
+            if r.get("ate_rmse_m") is not None and clean.get("ate_rmse_m") is not None:
+                same = ate_on_frames(Path(clean["out"]), Path(r["out"]), cfg, seq_ov)
+            rows.append({"scenario": name, "variant": label, "fault": fault[0].split("=", 1)[1],
+                         "ate_rmse_m": r.get("ate_rmse_m"), "clean_ate_rmse_m": clean.get("ate_rmse_m"),
+                         "clean_same_frames_ate_rmse_m": same, "psnr": r.get("psnr"), "clean_psnr": clean.get("psnr"),
+                         "frames": r.get("frames"), "frames_lost": m.get("frames_lost"),
+                         "relocalisations": m.get("relocalisations"), "losses": m.get("losses"),
+                         "status": r.get("status"), "out": r["out"], "clean_out": clean["out"]})
+            if args.json:
+                write_json_atomic(args.json, rows)
+    print(markdown(rows))
+    return 0 if all(r["status"] == "done" for r in rows) else 1
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = ["| scenario | fault | variant | frames with pose | lost | relocalised | ATE cm | clean ATE cm (all / same frames) "
+             "| ATE / clean same | PSNR dB (clean) |", "|" + "---|" * 10]
+    for r in rows:
+        a, c, s = r["ate_rmse_m"], r["clean_ate_rmse_m"], r["clean_same_frames_ate_rmse_m"]
+        ratio = a / s if (a is not None and s) else None
+        lines.append(
+            f"| {r['scenario']} | {r['fault']} | {r['variant']} | {fmt(r['frames'], 'd')} | {fmt(r['frames_lost'], 'd')} | "
+            f"{fmt(r['relocalisations'], 'd')} | {fmt(None if a is None else a * 100, '.2f')} | "
+            f"{fmt(None if c is None else c * 100, '.2f')} / {fmt(None if s is None else s * 100, '.2f')} | "
+            f"{fmt(ratio, '.2f')} | {fmt(r['psnr'], '.2f')} ({fmt(r['clean_psnr'], '.2f')}) |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
