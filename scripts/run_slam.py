@@ -48,7 +48,8 @@ def main(argv=None) -> int:
         cause = e.__cause__ if isinstance(e, MappingWorkerError) and e.__cause__ is not None else e
         if not isinstance(cause, OSError) or cfg is None:
             raise
-        print(f"error: {e}: {cause}\n(the run stopped; every file left in {cfg.output.dir} is complete, metrics.json "
+        what = str(e) if cause is e or str(cause) in str(e) else f"{e}: {cause}"
+        print(f"error: {what}\n(the run stopped; every file left in {cfg.output.dir} is complete, metrics.json "
               f"says status failed where it could be written, and the last checkpoint is resumable with --resume)",
               file=sys.stderr)
         return 1

@@ -60,6 +60,8 @@ def _fsync_write(path: Path, data: bytes) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except OSError as e:
+        raise OSError(e.errno, f"{e.strerror} (writing the checkpoint file {path})") from e
     finally:
         if tmp.exists():
             tmp.unlink()

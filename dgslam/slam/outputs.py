@@ -115,12 +115,16 @@ class RunWriter:
     def failed(self, slam, exc: BaseException) -> None:
         """Write what was done before ``exc``: the online trajectory, the map so far, the error."""
         try:
-            self._write_partial(slam)
             if slam is not None:
                 self.metrics.update(slam.loss_summary())
-            self.write_metrics(status="failed", error=f"{type(exc).__name__}: {exc}", partial=True,
-                               frames=0 if slam is None else slam.num_frames)
+            cause = exc.__cause__ if exc.__cause__ is not None else exc
+            detail = f"{type(exc).__name__}: {exc}" + (f" ({cause})" if cause is not exc and str(cause) not in str(exc) else "")
+            self.write_metrics(status="failed", error=detail, partial=True, frames=0 if slam is None else slam.num_frames)
         except Exception as e2:  # never hide the original error
+            log.error("could not write metrics.json: %s", e2)
+        try:
+            self._write_partial(slam)
+        except Exception as e2:
             log.error("could not write the partial outputs: %s", e2)
         log.error("run failed: %s: %s", type(exc).__name__, exc)
 

@@ -25,6 +25,10 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     try:
         yield Path(tmp)
         os.replace(tmp, path)
+    except OSError as e:  # name the file the user will look for (a failed write() names none)
+        if e.filename is None:
+            raise OSError(e.errno, f"{e.strerror} (writing {path})") from e
+        raise
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
