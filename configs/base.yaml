@@ -157,6 +157,7 @@ recovery:  # tracking loss: unusable frames, pose checks, relocalisation (dgslam
   depth_tolerance_min: 0.03  # ... or within this many metres, whichever is larger
   min_overlap: 0.15  # lost when fewer than this fraction of the frame's static depth samples land inside the reference keyframe on valid static depth
   min_consistent: 0.5  # lost when fewer than this fraction of the samples that land there agree with its depth
+  min_photometric: 0.3  # ... or when the grey levels of those samples correlate (normalised cross-correlation) less than this with the keyframe's at the same points; -1 = not used
   min_fine_reliable: 0.0  # keyframes: lost when fine tracking ran and found less than this fraction of the image static and reliable against the map; 0 = not used (the default: a keyframe that looks mostly at unmapped space has a low fraction too, and the consistency check already catches a wrong pose)
   candidates: 4  # relocalisation: keyframes tried per frame (most similar thumbnails first; the last good keyframe always among them)
   thumbnail: 32  # relocalisation: thumbnail width in pixels for the similarity ranking (zero-mean, unit-norm grey)
@@ -175,6 +176,7 @@ mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   skip_max_run: 2  # skip_novelty: at most this many keyframes in a row are skipped
   frames_per_iter: 1  # window keyframes rendered per iteration (taken round-robin, the current keyframe first)
   window_overlap: 2  # earlier keyframes with the largest overlap added to the window (besides the current and last one)
+  keyframes_in_memory: 100  # keyframes whose colour and depth stay in memory (the most recently used); the others' go to disk (RUN_DIR/spill/, written once, read back when a window or the outputs need them: dgslam/mapping/keyframe_store.py), so a long run's memory does not grow with its length; raised to at least max(2 + window_overlap, recheck_window) + 1 (what one mapping step touches); 0 = all in memory
   overlap_samples: 400  # pixels sampled (grid) to measure keyframe overlap
   downscale: 1  # map at 1/downscale of the working resolution (speed)
   w_color: 0.9  # lambda_1 of paper eq. 11 (colour L1)

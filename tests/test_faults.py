@@ -300,3 +300,20 @@ def test_output_folder_full_fails_cleanly(sequence_dir, tmp_path):
             json.loads(f.read_text())
     m = json.loads((out / "metrics.json").read_text())
     assert m["status"] == "failed" and ("too large" in m["error"].lower() or "space" in m["error"].lower()), m
+
+
+# ---------------------------------------------------------------------------------------------------- long runs
+@pytest.mark.slow
+def test_keyframe_images_beyond_the_budget_go_to_disk_with_the_same_result(sequence_dir, clean, tmp_path):
+    """mapping.keyframes_in_memory bounds the keyframe images in memory (raised to the 5 one mapping step touches);
+    the rest are on disk while the run goes on and read back when needed: the same files as all in memory."""
+    out = tmp_path / "spill"
+    m = _run(sequence_dir, out, "mapping.keyframes_in_memory=1")
+    assert m["keyframes"] > 5, "too few keyframes to spill"
+    assert m["mapping"]["keyframes_resident"] <= 5 and m["mapping"]["keyframe_loads"] > 0
+    assert clean[1]["mapping"]["keyframes_resident"] == clean[1]["keyframes"]
+    assert (clean[0] / "traj_est.txt").read_bytes() == (out / "traj_est.txt").read_bytes()
+    a, b = read_ply(clean[0] / "map.ply"), read_ply(out / "map.ply")
+    for k in a:
+        assert (a[k] == b[k]).all(), k
+    assert not (out / "spill").exists()  # removed at the end

@@ -245,3 +245,38 @@ def test_pinned_keyframe_is_held_by_later_bundle_adjustments():
         torch.testing.assert_close(fe.keyframe_pose(pinned), T, rtol=0, atol=0)
     else:  # dropped as redundant: the pin goes with it
         assert pinned not in fe.pinned
+
+
+def test_undo_last_forgets_a_frame_exactly():
+    """Each frame tracked, undone and tracked again gives bit for bit the trajectory of tracking it once (keyframes,
+    whose BA moved the window, and non-keyframes alike)."""
+    poses = _trajectory(14)
+    frames = _frames(poses)
+    _, res_a, a = _run(_cfg(), OracleUpdate(poses), frames)
+    fe = Frontend(_cfg(), INTR, torch.device("cpu"), update_op=OracleUpdate(poses))
+    fe.undoable = True
+    kinds = set()
+    for k, f in enumerate(frames):
+        r = fe.track(f)
+        if k > 0:
+            kinds.add(r.is_keyframe)
+            fe.undo_last()
+            fe.track(f)
+    assert kinds == {True, False}
+    assert torch.equal(fe.finalize(), a)
+
+
+def test_relocalise_restarts_from_a_given_pose():
+    poses = _trajectory(14)
+    frames = _frames(poses)
+    fe = Frontend(_cfg(), INTR, torch.device("cpu"), update_op=OracleUpdate(poses))
+    for f in frames[:6]:
+        fe.track(f)
+    # frames 6-8 never arrive; frame 9 is placed at its true pose by a relocaliser
+    r = fe.relocalise(frames[9], torch.as_tensor(poses[9]))
+    assert r.is_keyframe and 9 in fe.pinned
+    for f in frames[10:]:
+        fe.track(f)
+    est = fe.finalize()
+    assert fe.frame_indices() == [0, 1, 2, 3, 4, 5, 9, 10, 11, 12, 13]
+    assert _max_err(est, [poses[i] for i in fe.frame_indices()]) < 2e-3

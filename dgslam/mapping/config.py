@@ -15,6 +15,7 @@ class MappingConfig:
     skip_max_run: int = 2  # skip_novelty: at most this many keyframes in a row are skipped
     frames_per_iter: int = 1  # window keyframes rendered per iteration (taken round-robin, the current keyframe first)
     window_overlap: int = 2  # earlier keyframes with the largest overlap added to the window (besides the current and last one)
+    keyframes_in_memory: int = 100  # keyframes whose colour and depth stay in memory (the most recently used); the others' go to disk (RUN_DIR/spill/, written once, read back when a window or the outputs need them: dgslam/mapping/keyframe_store.py), so a long run's memory does not grow with its length; raised to at least max(2 + window_overlap, recheck_window) + 1 (what one mapping step touches); 0 = all in memory
     overlap_samples: int = 400  # pixels sampled (grid) to measure keyframe overlap
     downscale: int = 1  # map at 1/downscale of the working resolution (speed)
     w_color: float = 0.9  # lambda_1 of paper eq. 11 (colour L1)

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import torch
@@ -30,6 +32,7 @@ from dgslam.geometry.camera import Intrinsics
 from dgslam.geometry.se3 import inverse, orthonormalize, se3_exp
 from dgslam.mapping import adding, pruning, trust
 from dgslam.mapping.config import MappingConfig
+from dgslam.mapping.keyframe_store import KeyframeStore
 from dgslam.mapping.keyframe import MapKeyframe, apply_exposure
 from dgslam.mapping.losses import mapping_loss
 from dgslam.mapping.window import select_window
@@ -75,7 +78,10 @@ def learning_rates(cfg: MappingConfig) -> dict[str, float]:
 class Mapper:
     """The Gaussian map and its keyframes at the map resolution ``intr`` (see the module docstring)."""
 
-    def __init__(self, cfg: MappingConfig, render_cfg: RenderConfig, intr: Intrinsics, device: torch.device):
+    def __init__(self, cfg: MappingConfig, render_cfg: RenderConfig, intr: Intrinsics, device: torch.device,
+                 spill_dir: Optional[str] = None):
+        """``spill_dir``: where the images of keyframes beyond ``mapping.keyframes_in_memory`` go (None: a temporary
+        folder, removed with the store)."""
         self.cfg = cfg
         self.render_cfg = render_cfg
         self.intr = intr
@@ -83,11 +89,25 @@ class Mapper:
         self.gmap = GaussianMap.empty(device=device)
         self.gmap.make_optimizer(learning_rates(cfg))
         self.birth = torch.zeros(0, dtype=torch.long, device=device)  # [N] keyframe counter at which each Gaussian was added
-        self.keyframes: dict[int, MapKeyframe] = {}
+        self.keyframes = KeyframeStore(self._resident_keyframes(cfg), spill_dir)  # frame index -> MapKeyframe
+        if self.keyframes.in_memory > 0 and spill_dir is None:
+            import shutil
+            import tempfile
+            import weakref
+
+            self.keyframes.folder = Path(tempfile.mkdtemp(prefix="dgslam-keyframes-"))
+            weakref.finalize(self.keyframes, shutil.rmtree, str(self.keyframes.folder), True)
         self.order: list[int] = []  # frame indices of mapped keyframes, in order
         self.cap_warned = 0
         self._exposure: dict[int, Tensor] = {}  # frame index -> [2] (a, b) of the keyframe's affine brightness
         self._skip_run = 0  # keyframes skipped in a row
+
+    @staticmethod
+    def _resident_keyframes(cfg: MappingConfig) -> int:
+        """``mapping.keyframes_in_memory``, raised to what one mapping step touches (its window and the recheck)."""
+        if cfg.keyframes_in_memory <= 0:
+            return 0
+        return max(cfg.keyframes_in_memory, max(2 + cfg.window_overlap, cfg.recheck_window) + 1)
 
     def exposure(self, frame_index: int) -> tuple[float, float]:
         """``(a, b)`` of mapped keyframe ``frame_index``: the map's colour C is seen there as ``exp(a) C + b``."""
@@ -106,12 +126,12 @@ class Mapper:
     def update_pose(self, frame_index: int, pose_c2w: Tensor) -> None:
         """Replace the pose of a mapped keyframe (e.g. after a bundle adjustment moved it)."""
         if frame_index in self.keyframes:
-            self.keyframes[frame_index].pose_c2w = pose_c2w.detach().to(torch.float64).cpu()
+            self.keyframes.meta(frame_index).pose_c2w = pose_c2w.detach().to(torch.float64).cpu()
 
     def update_static(self, frame_index: int, static: Tensor) -> None:
         """Replace the static mask ``[h, w]`` bool (map resolution) of a mapped keyframe (its motion mask was re-judged)."""
         if frame_index in self.keyframes:
-            kf = self.keyframes[frame_index]
+            kf = self.keyframes.meta(frame_index)
             if tuple(static.shape) != tuple(kf.static.shape):
                 raise ValueError(f"keyframe {frame_index}: static mask {list(static.shape)}, expected {list(kf.static.shape)}")
             kf.static = static.to(kf.static.device, torch.bool)
@@ -161,7 +181,7 @@ class Mapper:
             self._add(kf, counter, stats, first=(counter == 0 or len(self.gmap) == 0), render=render0)
 
         window = select_window(
-            kf.frame_index, self.order[:-1], kf.depth, {k: self.keyframes[k].pose_c2w for k in self.order},
+            kf.frame_index, self.order[:-1], kf.depth, {k: self.keyframes.meta(k).pose_c2w for k in self.order},
             self.intr, cfg.window_overlap, cfg.overlap_samples,
         )
         stats.window = window
@@ -296,7 +316,7 @@ class Mapper:
         if len(ids) < 2 or iters <= 0 or len(self.gmap) == 0:
             return {}
         gauge = self.order[0]
-        kfs = [self.keyframes[k] for k in ids]
+        kfs = [self.keyframes.meta(k) for k in ids]  # images read per iteration (they may be on disk)
         dev, dt = self.device, self.gmap.dtype
         T0 = {kf.frame_index: inverse(kf.pose_c2w).to(dev, dt) for kf in kfs}
         xi = {kf.frame_index: torch.zeros(6, dtype=dt, device=dev, requires_grad=True) for kf in kfs
@@ -307,10 +327,10 @@ class Mapper:
         opt = self.gmap.optimizer
         weights = {}
         for it in range(iters):
-            kf = kfs[it % len(kfs)]
-            f = kf.frame_index
+            f = kfs[it % len(kfs)].frame_index
             if it % len(kfs) == 0 and cfg.trust:  # every pass; trust compares every pair, so it is left out beyond 8 keyframes
-                weights = self._trust_weights(kfs, expo) if len(kfs) <= 8 else {}
+                weights = self._trust_weights([self.keyframes[k] for k in ids], expo) if len(kfs) <= 8 else {}
+            kf = self.keyframes[f]
             opt.zero_grad(set_to_none=True)
             popt.zero_grad(set_to_none=True)
             T = T0[f] if f not in xi else se3_exp(xi[f] * scale) @ T0[f]

@@ -185,6 +185,7 @@ class RunWriter:
                 "cap_reached": mapper.cap_warned > 0,
                 "skipped": sum(m.skipped for m in mp), "iters": sum(m.iters for m in mp),
                 "novelty": [round(m.novelty, 4) for m in mp],
+                "keyframes_resident": mapper.keyframes.resident, "keyframe_loads": mapper.keyframes.loads,
             },
             mean_dynamic_fraction=float(np.mean([k.dynamic_fraction for k in result.keyframes])) if result.keyframes else None,
             run_wall_s=wall, **mesh_info,

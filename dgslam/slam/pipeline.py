@@ -38,6 +38,7 @@ import math
 import time
 import weakref
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable, Iterable, Optional
 
 import numpy as np
@@ -117,17 +118,20 @@ class DGSLAM:
         device: torch device of all the work.
         semantic: a :class:`dgslam.masks.semantic.SemanticProvider` (None = no prior besides ``Frame.semantic``).
         frontend_factory: builds the coarse tracker (tests may pass a stub); default the project's Frontend.
+        spill_dir: where keyframe images beyond ``mapping.keyframes_in_memory`` are kept (None: a temporary folder).
     """
 
     def __init__(self, cfg: SLAMConfig, intrinsics: Intrinsics, device: torch.device, semantic=None,
-                 frontend_factory: Optional[Callable] = None):
+                 frontend_factory: Optional[Callable] = None, spill_dir: Optional[str] = None):
         self.cfg = cfg
         self.device = device
         w, h = intrinsics.width - intrinsics.width % 8, intrinsics.height - intrinsics.height % 8
         self.intr = dataclasses.replace(intrinsics, width=w, height=h)
         self.semantic = semantic
         self.mask_gen = MotionMaskGenerator(cfg.masks, self.intr, device)
-        self.mapper = Mapper(cfg.mapping, cfg.render, downscale_intrinsics(self.intr, cfg.mapping.downscale), device)
+        self.spill_dir = spill_dir
+        self.mapper = Mapper(cfg.mapping, cfg.render, downscale_intrinsics(self.intr, cfg.mapping.downscale), device,
+                             spill_dir=spill_dir)
         self.tracker = FineTracker(cfg.tracking, cfg.render, downscale_intrinsics(self.intr, cfg.tracking.downscale), device)
         self.frontend = None
         if cfg.frontend.enabled:
@@ -142,6 +146,8 @@ class DGSLAM:
         self.position: dict[int, int] = {}  # Frame.index -> position in step order
         self.kf_order: list[int] = []  # Frame.index of the keyframes, in order
         self.kf_depth: dict[int, Tensor] = {}  # Frame.index -> full-resolution depth (mask windows)
+        self.kf_grey: dict[int, Tensor] = {}  # Frame.index -> full-resolution grey levels (tracking-loss checks)
+        self._grey: Optional[Tensor] = None  # the grey levels of the frame being stepped
         self.kf_pose: dict[int, Tensor] = {}  # Frame.index -> latest known camera-to-world pose
         self.dynamic_masks: dict[int, Tensor] = {}  # Frame.index -> [H, W] bool fused motion mask (True = dynamic)
         self.kf_age: dict[int, Tensor] = {}  # Frame.index -> [H, W] int64 label ages (MaskResult.age), for propagation
@@ -172,7 +178,7 @@ class DGSLAM:
     # what the mapping worker changes: pickled by the worker after the tasks submitted before the checkpoint
     _MAP_SIDE = ("mapper", "keyframes", "tracker", "map_size")
     # rebuilt by a resuming run, never pickled
-    _REBUILT = ("cfg", "device", "semantic", "worker", "threads")
+    _REBUILT = ("cfg", "device", "semantic", "worker", "threads", "spill_dir")
 
     def checkpoint(self, commit: Callable[[bytes, bytes, set], None], store) -> None:
         """Take a checkpoint of the state after the frames stepped so far.
@@ -214,6 +220,8 @@ class DGSLAM:
         side = ck.loads(map_bytes, store, self.device)
         self.__dict__.update(main)
         self.__dict__.update(side)
+        if self.spill_dir is not None:  # spilled keyframe images are read from this run's folder
+            self.mapper.keyframes.folder = Path(self.spill_dir)
         torch.set_rng_state(rng_torch)
         np.random.set_state(rng_np)
 
@@ -294,6 +302,7 @@ class DGSLAM:
         rgb = torch.from_numpy(np.ascontiguousarray(frame.rgb)).to(self.device, torch.float32).permute(2, 0, 1).contiguous()
         depth = torch.from_numpy(np.ascontiguousarray(frame.depth)).to(self.device, torch.float32)
         sem = self._semantic(frame)
+        self._grey = rgb.mean(0)
         rc = self.cfg.recovery
         if rc.enabled:
             usable, why = frame_usable(rgb, depth, rc)
@@ -343,15 +352,20 @@ class DGSLAM:
         if not self._relocalise(pos, frame, rgb, depth, sem):
             self._lose(frame, why)
 
-    def _check(self, depth: Tensor, sem: Optional[Tensor], pose: Tensor):
+    def _check(self, frame: Frame, rgb: Tensor, depth: Tensor, sem: Optional[Tensor], pose: Tensor):
         """The consistency of a tracked pose with the last registered keyframe (None: nothing to check against)."""
         if not self.kf_order:
             return None
         k = self.kf_order[-1]
         if k not in self.kf_depth:
             return None
-        return depth_consistency(depth, None if sem is None else ~sem, pose, self.kf_depth[k],
-                                 ~self.dynamic_masks[k], self._pose_of_kf(k), self.intr, self.intr, self.cfg.recovery)
+        t0 = time.perf_counter()
+        chk = depth_consistency(depth, None if sem is None else ~sem, pose, self.kf_depth[k], ~self.dynamic_masks[k],
+                                self._pose_of_kf(k), self.intr, self.intr, self.cfg.recovery, grey=rgb.mean(0),
+                                ref_grey=self.kf_grey.get(k))
+        self.timing["tracking"] += time.perf_counter() - t0
+        log.debug("frame %d check against keyframe %d: %s", frame.index, k, chk)
+        return chk
 
     def _relocalise(self, pos: int, frame: Frame, rgb: Tensor, depth: Tensor, sem: Optional[Tensor]) -> bool:
         """While lost: match the frame against the mapped keyframes (:class:`Relocaliser`); on a confirmed match
@@ -375,7 +389,8 @@ class DGSLAM:
             if m is None:
                 continue
             pose, inliers = m
-            chk = depth_consistency(d, s, pose, kf.depth, kf.static, kf.pose_c2w, mapper.intr, mapper.intr, rc)
+            chk = depth_consistency(d, s, pose, kf.depth, kf.static, kf.pose_c2w, mapper.intr, mapper.intr, rc,
+                                    grey=r.mean(0), ref_grey=kf.rgb.mean(0))
             log.debug("frame %d against keyframe %d: %d inliers, %s", frame.index, k, inliers, chk)
             if chk.passes(rc, rc.confirm_consistent) and (best is None or chk.consistent > best[3].consistent):
                 best = (pose, k, inliers, chk)
@@ -448,7 +463,7 @@ class DGSLAM:
         self.timing["frontend"] += time.perf_counter() - t0 - (self.timing["masks"] - m0)
         pose = torch.as_tensor(tr.pose_c2w).to(torch.float64).cpu()
         if rc.enabled and self.kf_order:
-            chk = self._check(depth, sem, pose)
+            chk = self._check(frame, rgb, depth, sem, pose)
             if chk is not None and not chk.passes(rc):
                 self.frontend.undo_last()
                 self._lose_or_relocalise(pos, frame, rgb, depth, sem,
@@ -520,7 +535,7 @@ class DGSLAM:
         k = frame.index
         if k not in set(int(i) for i in self.frontend.all_keyframe_ids()):
             self.kf_order.remove(k)
-            for d in (self.kf_depth, self.kf_pose, self.dynamic_masks, self.kf_age):
+            for d in (self.kf_depth, self.kf_grey, self.kf_pose, self.dynamic_masks, self.kf_age):
                 d.pop(k, None)
             return
         self._sync_frontend_poses()
@@ -535,7 +550,7 @@ class DGSLAM:
             tracking = self._fine(frame.index, rgb, depth, ~res.fused, coarse)
             pose = tracking.pose_c2w
         if self.cfg.recovery.enabled:
-            chk = self._check(depth, sem, pose)
+            chk = self._check(frame, rgb, depth, sem, pose)
             if chk is not None and not chk.passes(self.cfg.recovery):
                 self._lose_or_relocalise(pos, frame, rgb, depth, sem,
                                          f"pose inconsistent with keyframe {self.kf_order[-1]} ({chk})")
@@ -616,6 +631,7 @@ class DGSLAM:
         self.keyframes_made += 1
         self.kf_order.append(k)
         self.kf_depth[k] = depth
+        self.kf_grey[k] = self._grey
         self.kf_pose[k] = pose
         self.dynamic_masks[k] = masks.fused
         self.kf_age[k] = masks.age
@@ -623,6 +639,7 @@ class DGSLAM:
         # pending keyframe the front end drops brings an older one back into the window)
         for p in self.kf_order[: -self.cfg.masks.window - 1]:
             self.kf_depth.pop(p, None)
+            self.kf_grey.pop(p, None)
             self.kf_age.pop(p, None)
 
     def _map(self, frame, rgb, depth, masks, pose, coarse, tracking) -> None:

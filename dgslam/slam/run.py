@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import shutil
 import time
 from pathlib import Path
 from typing import Iterable, Optional
@@ -24,6 +25,7 @@ from dgslam.utils.cli import resolve_device
 
 log = logging.getLogger("dgslam.slam")
 
+SPILL_DIR = "spill"  # RUN_DIR/spill/: keyframe images beyond mapping.keyframes_in_memory, while the run goes on
 RECON_GT_NAME = "static_points.ply"  # the synthetic generator's static point cloud, beside the sequence
 RECON_CULL_STRIDE = 5  # every 5th frame's GT pose and depth decide which GT points count as observed
 
@@ -104,7 +106,8 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
         semantic = FrameAlignedSemantic(make_semantic_provider(cfg.masks.semantic, seq.path), getattr(seq, "geometry", None))
         torch.manual_seed(cfg.seed)
         np.random.seed(cfg.seed % (2**32))
-        slam = DGSLAM(cfg, seq.intrinsics, device, semantic, frontend_factory=frontend_factory)
+        slam = DGSLAM(cfg, seq.intrinsics, device, semantic, frontend_factory=frontend_factory,
+                      spill_dir=str(Path(cfg.output.dir) / SPILL_DIR))
         start, loop_before = 0, 0.0
         if ck is not None:
             slam.restore(ck.main, ck.worker, ck.store)
@@ -159,6 +162,7 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
         evaluate_run(writer, seq)
         writer.write_metrics(status="done")
         checkpoint.remove(writer.dir)  # the run is complete: nothing left to resume
+        shutil.rmtree(writer.dir / SPILL_DIR, ignore_errors=True)  # keyframe images kept on disk during the run
         return writer.metrics
     except BaseException as e:
         if slam is not None:

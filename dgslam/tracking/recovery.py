@@ -40,6 +40,7 @@ class RecoveryConfig:
     depth_tolerance_min: float = 0.03  # ... or within this many metres, whichever is larger
     min_overlap: float = 0.15  # lost when fewer than this fraction of the frame's static depth samples land inside the reference keyframe on valid static depth
     min_consistent: float = 0.5  # lost when fewer than this fraction of the samples that land there agree with its depth
+    min_photometric: float = 0.3  # ... or when the grey levels of those samples correlate (normalised cross-correlation) less than this with the keyframe's at the same points; -1 = not used
     min_fine_reliable: float = 0.0  # keyframes: lost when fine tracking ran and found less than this fraction of the image static and reliable against the map; 0 = not used (the default: a keyframe that looks mostly at unmapped space has a low fraction too, and the consistency check already catches a wrong pose)
     candidates: int = 4  # relocalisation: keyframes tried per frame (most similar thumbnails first; the last good keyframe always among them)
     thumbnail: int = 32  # relocalisation: thumbnail width in pixels for the similarity ranking (zero-mean, unit-norm grey)
@@ -67,21 +68,28 @@ class Consistency:
     overlap: float  # fraction of the frame's static depth samples landing on valid static depth of the keyframe
     consistent: float  # fraction of those whose depth agrees
     samples: int  # the frame's static depth samples
+    photometric: float = float("nan")  # NCC of the grey levels at the depth-consistent samples (nan: not computed)
 
     def passes(self, cfg: RecoveryConfig, min_consistent: Optional[float] = None) -> bool:
         need = cfg.min_consistent if min_consistent is None else min_consistent
-        return self.samples > 0 and self.overlap >= cfg.min_overlap and self.consistent >= need
+        photo_ok = cfg.min_photometric < -0.999 or not self.photometric == self.photometric or \
+            self.photometric >= cfg.min_photometric
+        return self.samples > 0 and self.overlap >= cfg.min_overlap and self.consistent >= need and photo_ok
 
     def __str__(self) -> str:
-        return f"overlap {100 * self.overlap:.0f} %, depth agreement {100 * self.consistent:.0f} %"
+        p = "" if self.photometric != self.photometric else f", grey-level NCC {self.photometric:.2f}"
+        return f"overlap {100 * self.overlap:.0f} %, depth agreement {100 * self.consistent:.0f} %{p}"
 
 
 def depth_consistency(depth: Tensor, static: Optional[Tensor], pose_c2w: Tensor, ref_depth: Tensor,
                       ref_static: Optional[Tensor], ref_pose_c2w: Tensor, intr: Intrinsics, ref_intr: Intrinsics,
-                      cfg: RecoveryConfig) -> Consistency:
+                      cfg: RecoveryConfig, grey: Optional[Tensor] = None, ref_grey: Optional[Tensor] = None
+                      ) -> Consistency:
     """Check a pose: the frame's depth ``[H, W]`` (static pixels, every ``check_stride``-th) moved by ``pose_c2w``
     and ``ref_pose_c2w`` (``[4, 4]`` camera-to-world) into the reference keyframe (``ref_depth [h, w]`` at ``ref_intr``)
-    and compared with its depth there (nearest pixel; dynamic pixels of either side left out)."""
+    and compared with its depth there (nearest pixel; dynamic pixels of either side left out). With ``grey [H, W]``
+    and ``ref_grey [h, w]`` also the grey levels at the depth-consistent samples (their normalised cross-correlation:
+    exposure changes do not matter, a wrong pose that happens to keep depths, as a yaw over a flat floor, does)."""
     s = max(1, int(cfg.check_stride))
     d = depth[::s, ::s].double()
     vs = torch.arange(0, depth.shape[0], s, dtype=torch.float64)[: d.shape[0]]
@@ -115,7 +123,15 @@ def depth_consistency(depth: Tensor, static: Optional[Tensor], pose_c2w: Tensor,
         return Consistency(0.0, 0.0, n)
     err = (zr[inside][good] - dref[good]).abs()
     tol = torch.clamp(cfg.depth_tolerance * dref[good], min=cfg.depth_tolerance_min)
-    return Consistency(m / n, float((err <= tol).double().mean()), n)
+    agree = err <= tol
+    photo = float("nan")
+    if grey is not None and ref_grey is not None and int(agree.sum()) >= 20:
+        g1 = grey[::s, ::s].double().cpu()[: d.shape[0], : d.shape[1]][ok.cpu()][inside][good][agree]
+        g2 = ref_grey.double().cpu()[vi, ui][good][agree]
+        g1, g2 = g1 - g1.mean(), g2 - g2.mean()
+        den = float(g1.norm() * g2.norm())
+        photo = float((g1 * g2).sum()) / den if den > 1e-12 else 0.0
+    return Consistency(m / n, float(agree.double().mean()), n, photo)
 
 
 def thumbnail(rgb: Tensor, width: int) -> Tensor:
