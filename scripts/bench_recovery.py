@@ -83,6 +83,16 @@ def main(argv=None) -> int:
             print(f"[bench_recovery] clean run for {name} ...", flush=True)
             clean_done[key] = run_one("full", f"clean_{name}", cfg, seq_ov, args.out, args.timeout)
         clean = clean_done[key]
+        if f"{key}|off" not in clean_done:  # the clean sequence without the checks: what recovery costs when nothing fails
+            off = run_one("full", f"clean_{name}_no_recovery", cfg, seq_ov + ["recovery.enabled=false"], args.out,
+                          args.timeout)
+            clean_done[f"{key}|off"] = off
+            rows.append({"scenario": name, "variant": "clean, no recovery", "fault": "-",
+                         "ate_rmse_m": off.get("ate_rmse_m"), "clean_ate_rmse_m": clean.get("ate_rmse_m"),
+                         "clean_same_frames_ate_rmse_m": clean.get("ate_rmse_m"), "psnr": off.get("psnr"),
+                         "clean_psnr": clean.get("psnr"), "frames": off.get("frames"), "frames_lost": 0,
+                         "relocalisations": 0, "losses": [], "status": off.get("status"), "out": off["out"],
+                         "clean_out": clean["out"]})
         for label, extra in (("recovery", []), ("no recovery", ["recovery.enabled=false"])):
             print(f"[bench_recovery] {name}: fault, {label} ...", flush=True)
             r = run_one("full", f"{name}_{label.replace(' ', '_')}", cfg, seq_ov + fault + extra, args.out, args.timeout)

@@ -4,7 +4,11 @@ Layout::
 
     config.yaml          the resolved config (every key)
     log.txt              the run's log (tracking fallbacks, Gaussian-cap warnings, ...)
-    metrics.json         status (running | evaluating | failed | done), counts, timing, peak memory; ATE/recon/render metrics
+    metrics.json         status (running | interrupted | evaluating | failed | done), counts, timing, peak memory, a trace
+                         of [frames, loop seconds, resident MiB, Gaussians, keyframes] every output.save_every frames;
+                         frames_lost, relocalisations, losses; ATE/recon/render metrics
+    checkpoint/          the last checkpoint (dgslam/slam/checkpoint.py), while the run is unfinished
+    spill/               keyframe images beyond mapping.keyframes_in_memory, while the run is unfinished
     traj_est.txt         every tracked frame's camera-to-world pose, TUM format (while running: the online poses so far);
                          frames with no pose are left out: those lost (tracking loss; metrics.json frames_lost, losses
                          as [first, last] frame) and those whose time stamp went back (frames_skipped)
@@ -35,6 +39,15 @@ from dgslam.slam.config import SLAMConfig
 from dgslam.utils.io import write_image_atomic, write_json_atomic
 
 log = logging.getLogger("dgslam.slam")
+
+
+def current_memory_mb() -> float:
+    """Resident memory of this process now (MiB; Linux /proc, else the peak)."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        return peak_memory_mb()
 
 
 def peak_memory_mb() -> float:
@@ -71,6 +84,7 @@ class RunWriter:
             for k in ("error", "fps", "loop_s", "ate", "ate_rmse_m", "ate_error", "recon", "psnr", "ssim"):
                 self.metrics.pop(k, None)
         self.metrics["status"] = "running"
+        self._last_progress = -1
         write_yaml_atomic(cfg, self.dir / "config.yaml")
         self._handler = logging.FileHandler(self.dir / "log.txt", mode="a" if resume else "w", encoding="utf-8")
         self._handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
@@ -94,13 +108,19 @@ class RunWriter:
     def write_trajectory(self, timestamps: np.ndarray, poses: np.ndarray, name: str = "traj_est.txt") -> Path:
         return write_trajectory(self.dir / name, Trajectory(np.asarray(timestamps), np.asarray(poses)))
 
-    def progress(self, slam) -> None:
-        """Periodic write (every ``output.save_every`` frames): the online trajectory so far and the counts."""
+    def progress(self, slam, loop_s: Optional[float] = None) -> None:
+        """Periodic write (every ``output.save_every`` frames): the online trajectory so far and the counts; with
+        ``loop_s`` (seconds of SLAM loop so far) also a point of ``metrics.json``'s ``trace`` (frames, loop_s, rss_mb,
+        gaussians, keyframes: how the rate and memory evolve over a long run)."""
         n = slam.num_frames
         every = self.cfg.output.save_every
-        if every > 0 and n % every == 0:
+        if every > 0 and n % every == 0 and n != self._last_progress:
+            self._last_progress = n
             t, P = slam.current_trajectory()
             self.write_trajectory(t, P)
+            if loop_s is not None:
+                self.metrics.setdefault("trace", []).append(
+                    [n, round(loop_s, 3), round(current_memory_mb(), 1), int(slam.map_size), len(slam.kf_order)])
             self.write_metrics(frames=n, keyframes=len(slam.kf_order), num_gaussians=slam.map_size, partial=True,
                                **slam.loss_summary())
 

@@ -138,7 +138,7 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
             for frame in prefetch(frames_only(seq, start), cfg.slam.prefetch_frames):
                 slam.step(frame)
                 position = int(frame.index) + 1
-                writer.progress(slam)
+                writer.progress(slam, loop_before + time.perf_counter() - t0)
                 saver.after_frame(slam, position, loop_before + time.perf_counter() - t0)
                 if stop.requested:
                     break
