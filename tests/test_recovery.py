@@ -19,8 +19,9 @@ INTR = Intrinsics(fx=130.0, fy=130.0, cx=79.5, cy=59.5, width=W, height=H)
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "tum_fr1_rpy_head100"
 
 
-def _box_depth(T_wc: np.ndarray) -> np.ndarray:
-    """Ray-cast depth of the inside of a 4 x 3 x 6 m room (camera-to-world ``T_wc``)."""
+def _box(T_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ray-cast depth and grey levels of the inside of a 4 x 3 x 6 m room with a smooth texture on its walls
+    (camera-to-world ``T_wc``)."""
     v, u = np.mgrid[0:H, 0:W].astype(np.float64)
     rays = np.stack([(u - INTR.cx) / INTR.fx, (v - INTR.cy) / INTR.fy, np.ones_like(u)], -1)
     d = rays @ T_wc[:3, :3].T
@@ -32,7 +33,9 @@ def _box_depth(T_wc: np.ndarray) -> np.ndarray:
             with np.errstate(divide="ignore", invalid="ignore"):
                 t = (b - o[ax]) / d[..., ax]
             s = np.where((t > 0) & (t < s), t, s)
-    return s.astype(np.float32)  # rays have z = 1 in the camera: s is the depth
+    p = o + s[..., None] * d
+    grey = 0.5 + 0.2 * np.sin(11.0 * p[..., 0]) * np.cos(9.0 * p[..., 1]) + 0.2 * np.sin(10.0 * p[..., 2] + 3 * p[..., 0])
+    return s.astype(np.float32), grey.astype(np.float32)  # rays have z = 1 in the camera: s is the depth
 
 
 def _pose(x=0.0, yaw=0.0, z=0.0, roll=0.0):
@@ -42,21 +45,24 @@ def _pose(x=0.0, yaw=0.0, z=0.0, roll=0.0):
 def test_consistency_passes_the_true_pose_and_fails_wrong_ones():
     cfg = RecoveryConfig()
     A, B = _pose(), _pose(0.1, 0.1)
-    da, db = torch.from_numpy(_box_depth(A)), torch.from_numpy(_box_depth(B))
-    good = depth_consistency(db, None, torch.from_numpy(B), da, None, torch.from_numpy(A), INTR, INTR, cfg)
-    assert good.passes(cfg) and good.consistent > 0.95 and good.overlap > 0.8
-    # 60 cm towards the back wall, 20 deg of roll. (Only what the geometry shows can be caught: in this box room a slide
-    # along a wall or a yaw, which keeps floor and ceiling on themselves, leaves most samples consistent.)
-    for wrong in (_pose(0.1, 0.1, 0.6), _pose(0.1, 0.1, roll=0.35)):
-        bad = depth_consistency(db, None, torch.from_numpy(wrong), da, None, torch.from_numpy(A), INTR, INTR, cfg)
-        assert not bad.passes(cfg), bad
+    (da, ga), (db, gb) = ((torch.from_numpy(x) for x in _box(P)) for P in (A, B))
+
+    def check(P, ref_static=None, photometric=True):
+        return depth_consistency(db, None, torch.from_numpy(P), da, ref_static, torch.from_numpy(A), INTR, INTR, cfg,
+                                 grey=gb if photometric else None, ref_grey=ga if photometric else None)
+
+    good = check(B)
+    assert good.passes(cfg) and good.consistent > 0.95 and good.overlap > 0.8 and good.photometric > 0.95
+    # 30 cm sideways, 60 cm forwards, 14 deg of yaw, 20 deg of roll: in this bare box room depth alone misses some
+    # (a slide along a wall, a yaw that keeps floor and ceiling on themselves), the grey levels do not
+    wrong = [_pose(0.4, 0.1), _pose(0.1, 0.1, 0.6), _pose(0.1, 0.35), _pose(0.1, 0.1, roll=0.35)]
+    assert not check(wrong[1], photometric=False).passes(cfg)
+    for P in wrong:
+        assert not check(P).passes(cfg), check(P)
     # no overlap at all: a camera looking the other way
-    away = _pose(0.0, np.pi)
-    c = depth_consistency(db, None, torch.from_numpy(away), da, None, torch.from_numpy(A), INTR, INTR, cfg)
-    assert not c.passes(cfg)
+    assert not check(_pose(0.0, np.pi)).passes(cfg)
     # dynamic pixels of the reference are left out
-    none_static = torch.zeros(H, W, dtype=torch.bool)
-    c = depth_consistency(db, None, torch.from_numpy(B), da, none_static, torch.from_numpy(A), INTR, INTR, cfg)
+    c = check(B, ref_static=torch.zeros(H, W, dtype=torch.bool))
     assert c.overlap == 0.0 and not c.passes(cfg)
 
 
