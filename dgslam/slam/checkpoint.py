@@ -37,7 +37,7 @@ import torch
 VERSION = 1
 DIR_NAME = "checkpoint"
 STATE_NAME = "state.pkl"
-BLOB_MIN_BYTES = 64 * 1024  # tensors whose storage is at least this large go to blobs/ (smaller ones are pickled inline)
+BLOB_MIN_BYTES = 4 * 1024  # tensors whose storage is at least this large go to blobs/ (smaller ones are pickled inline)
 
 # config keys that may differ between a run and its resumption: they change where files go, what is logged and how
 # the work is spread over threads, never a result (dgslam.slam.config.PipelineConfig says which are exact)
@@ -191,12 +191,13 @@ class _Pickler(pickle.Pickler):
             return ("ndarray", -1, name, obj.dtype.str, tuple(obj.shape), None, False, False, "cpu")
         if type(obj) not in (torch.Tensor, torch.nn.Parameter):
             return None
-        if obj.untyped_storage().nbytes() < BLOB_MIN_BYTES:
-            return None
         key = self._ids.get(id(obj))
         if key is None:
             key = self._ids[id(obj)] = len(self._ids)
             self._alive.append(obj)
+        if obj.untyped_storage().nbytes() < BLOB_MIN_BYTES:  # inline: the raw bytes (much faster than torch's reduce)
+            return ("small", key, _raw_bytes(obj), str(obj.dtype).removeprefix("torch."), tuple(obj.shape),
+                    tuple(obj.stride()), isinstance(obj, torch.nn.Parameter), bool(obj.requires_grad), str(obj.device))
         name = self.store.put(obj, self.token)
         self.names.add(name)
         stride = tuple(obj.stride())
@@ -215,11 +216,11 @@ class _Unpickler(pickle.Unpickler):
         kind, key, name, dtype, shape, stride, is_param, requires_grad, device = pid
         if kind == "ndarray":
             return np.frombuffer(self.store.read(name), dtype=np.dtype(dtype)).reshape(shape).copy()
-        if kind != "tensor":
+        if kind not in ("tensor", "small"):
             raise CheckpointError(f"unknown reference {kind!r} in the checkpoint")
         if key in self._objs:
             return self._objs[key]
-        data = self.store.read(name)
+        data = self.store.read(name) if kind == "tensor" else name  # "small": the bytes themselves
         dt = getattr(torch, dtype)
         flat = torch.frombuffer(bytearray(data), dtype=torch.uint8) if data else torch.zeros(0, dtype=torch.uint8)
         t = flat.view(dt).reshape(shape)
