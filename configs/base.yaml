@@ -156,7 +156,7 @@ recovery:  # tracking loss: unusable frames, pose checks, relocalisation (dgslam
   depth_tolerance: 0.05  # a sample agrees with the keyframe when its depth there is within this fraction of the keyframe's depth ...
   depth_tolerance_min: 0.03  # ... or within this many metres, whichever is larger
   min_overlap: 0.15  # lost when fewer than this fraction of the frame's static depth samples land inside the reference keyframe on valid static depth
-  min_consistent: 0.5  # lost when fewer than this fraction of the samples that land there agree with its depth
+  min_consistent: 0.4  # lost when fewer than this fraction of the samples that land there agree with its depth (correct poses: 83-98 % on fr1/rpy, 89-100 % on the synthetic presets, 1st percentiles; poses lost after a gap: 0-10 %)
   min_photometric: 0.5  # ... or when the grey levels of those samples correlate (normalised cross-correlation) less than this with the keyframe's at the same points; -1 = not used
   min_fine_reliable: 0.0  # keyframes: lost when fine tracking ran and found less than this fraction of the image static and reliable against the map; 0 = not used (the default: a keyframe that looks mostly at unmapped space has a low fraction too, and the consistency check already catches a wrong pose)
   candidates: 4  # relocalisation: keyframes tried per frame (most similar thumbnails first; the last good keyframe always among them)
