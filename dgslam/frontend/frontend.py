@@ -176,6 +176,12 @@ class Frontend:
         self.timings["frames"] += 1
         return result
 
+    def __getstate__(self) -> dict:
+        # a checkpoint (dgslam.slam.checkpoint) is taken between frames: the undo copy of the last frame is not needed
+        state = dict(self.__dict__)
+        state["_undo"] = None
+        return state
+
     def _snapshot(self) -> dict:
         """A deep copy of the mutable state (a DROID network is shared, not copied)."""
         skip = ("cfg", "device", "intr", "gintr", "params", "timings", "_undo", "undoable")
