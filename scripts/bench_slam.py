@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Benchmark DG-SLAM variants side by side (full, no_masks, coarse_only, fine_only) on synthetic presets and TUM folders.
 
-Each run is a separate `scripts/run_slam.py` process (so peak memory is per run); its run folder is kept under
+Each run is a separate `dgslam run` process (the grid runner of dgslam/sweep, one run at a time) (so peak memory is per run); its run folder is kept under
 --out. Rows: {variant, sequence, ate_rmse_m, acc_cm, comp_cm, comp_ratio, psnr, fps, setup_s, peak_mb, frames,
 keyframes, timing_s, tracking} (fps: frames over the seconds of the loop and the final stage, one-time costs
 excluded; those, loading or generating the sequence and loading or building the renderer, are setup_s) (recon fields null without ground-truth geometry; timing_s: seconds per stage, shown in the
@@ -23,7 +23,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from dgslam.slam.bench import VARIANTS, run_one, split_sets, synthetic_job, table, tum_job  # noqa: E402
+from dgslam.slam.bench import VARIANTS, bench_task, split_sets, synthetic_job, table, tum_job  # noqa: E402
+from dgslam.sweep.runner import run_tasks  # noqa: E402
 from dgslam.utils.io import write_json_atomic  # noqa: E402
 
 
@@ -53,16 +54,18 @@ def main(argv=None) -> int:
     slam_sets, gen_sets = split_sets(args.set)
     jobs = [synthetic_job(p, args.frames, slam_sets, gen_sets) for p in args.presets.split(",") if p]
     jobs += [tum_job(t, args.camera, args.frames, slam_sets) for t in args.tum]
-    rows = []
-    for seq, cfg, ov in jobs:
-        for v in variants:
-            print(f"[bench_slam] {v} on {seq} ...", flush=True)
-            row = run_one(v, seq, cfg, ov, args.out, args.timeout, threads=args.threads)
-            rows.append(row)
-            if row.get("status") != "done":
-                print(f"[bench_slam]   FAILED: {row.get('error', '')[-500:]}", flush=True)
-            if args.json:
-                write_json_atomic(args.json, rows)
+    tasks = [bench_task(v, seq, cfg, ov, args.out, args.timeout, threads=args.threads) for seq, cfg, ov in jobs
+             for v in variants]
+    rows: list[dict] = []
+
+    def on_row(row: dict) -> None:  # one run at a time (the grid runner, local backend: timings not shared)
+        rows.append(row)
+        if row.get("status") != "done":
+            print(f"[bench_slam]   FAILED {row['variant']} on {row['sequence']}: {row.get('error', '')[-500:]}", flush=True)
+        if args.json:
+            write_json_atomic(args.json, rows)
+
+    run_tasks(tasks, backend="local", skip_finished=False, on_row=on_row)
     print(table(rows))
     if args.json:
         write_json_atomic(args.json, rows)

@@ -1,38 +1,11 @@
 #!/usr/bin/env python
-"""Render a synthetic dynamic RGB-D sequence (TUM layout + masks + static cloud/mesh + manifest).
-
-Usage::
-
-    python scripts/make_synthetic.py configs/synthetic/walking_xyz.yaml --out data/synthetic/walking_xyz seed=7 num_frames=60
-"""
-import argparse
+"""Render a synthetic dynamic RGB-D sequence (the same as ``dgslam synth``; see dgslam/cli/synth.py or --help)."""
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import dgslam  # noqa: E402,F401  (first: it sets OMP_WAIT_POLICY before torch's OpenMP loads)
-import torch  # noqa: E402
-
-from dgslam.data.synthetic import generate_sequence, load_preset  # noqa: E402
-from dgslam.utils.cli import add_override_argument  # noqa: E402
-
-
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("preset", help="preset YAML (configs/synthetic/*.yaml) or a preset name such as walking_xyz")
-    ap.add_argument("--out", required=True, help="output folder (must be empty or absent unless --overwrite)")
-    ap.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
-    ap.add_argument("--threads", type=int, default=2, help="torch/numpy-side threads (at most 2 on shared machines)")
-    ap.add_argument("--workers", type=int, default=0, help="frame-rendering processes (0 = 2 on a machine with 2+ cores; the files do not depend on it)")
-    add_override_argument(ap)
-    args = ap.parse_intermixed_args()
-    torch.set_num_threads(args.threads)
-    cfg = load_preset(args.preset, args.overrides)
-    out = generate_sequence(cfg, args.out, overwrite=args.overwrite, workers=args.workers)
-    print(f"wrote {cfg.num_frames} frames of preset '{cfg.name}' (seed {cfg.seed}) to {out}")
-    return 0
-
+from dgslam.cli.synth import main  # noqa: E402
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -9,11 +9,6 @@ Variants (config overrides on top of a sequence's SLAM config):
 """
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
-import time
 from pathlib import Path
 from typing import Optional
 
@@ -75,38 +70,26 @@ def tum_job(path: str, camera: Optional[str], frames: int, slam_sets: list[str])
     return f"tum/{p.name}", ROOT / "configs" / "base.yaml", ov + slam_sets
 
 
+def bench_task(variant: str, sequence: str, config: Path, overrides: list[str], out_dir: Path, timeout: float,
+               threads: Optional[int] = None):
+    """The :class:`dgslam.sweep.Task` of one benchmark run: ``variant``'s overrides on top of the sequence's, run
+    folder ``out_dir/<variant>/<sequence>``."""
+    from dgslam.sweep.runner import Task
+
+    return Task(sequence=sequence, variant=variant, config=str(config), overrides=[*overrides, *VARIANTS[variant]],
+                out=str(Path(out_dir) / variant / sequence.replace("/", "_")), timeout_s=timeout, threads=threads)
+
+
 def run_one(variant: str, sequence: str, config: Path, overrides: list[str], out_dir: Path, timeout: float,
             threads: Optional[int] = None) -> dict:
-    """One run of ``scripts/run_slam.py`` in a subprocess -> a benchmark row.
+    """One run of ``dgslam run`` in a subprocess -> a benchmark row (dgslam/sweep/runner.py; always run, never
+    skipped as finished: a benchmark measures).
 
     ``threads``: OMP/MKL threads of the run (its environment; None = inherited).
     """
-    out = out_dir / variant / sequence.replace("/", "_")
-    cmd = [sys.executable, str(ROOT / "scripts" / "run_slam.py"), str(config), *overrides, *VARIANTS[variant],
-           "--out", str(out), "--no-progress"]
-    t0 = time.perf_counter()
-    env = dict(os.environ)
-    if threads is not None:
-        env.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=env)
-    wall = time.perf_counter() - t0
-    row = {"variant": variant, "sequence": sequence, "ate_rmse_m": None, "acc_cm": None, "comp_cm": None,
-           "comp_ratio": None, "psnr": None, "fps": None, "setup_s": None, "peak_mb": None, "frames": None, "wall_s": wall,
-           "threads": threads,
-           "out": str(out), "command": " ".join(cmd)}
-    mpath = out / "metrics.json"
-    if mpath.is_file():
-        m = json.loads(mpath.read_text())
-        rec = m.get("recon") or {}
-        row.update(ate_rmse_m=m.get("ate_rmse_m"), acc_cm=rec.get("acc_cm"), comp_cm=rec.get("comp_cm"),
-                   comp_ratio=rec.get("comp_ratio"), psnr=m.get("psnr"), fps=m.get("fps"), setup_s=m.get("setup_s"), peak_mb=m.get("peak_mb"),
-                   frames=m.get("frames"), keyframes=m.get("keyframes"), status=m.get("status"),
-                   num_gaussians=m.get("num_gaussians"), mapping=m.get("mapping"),
-                   timing_s=m.get("timing_s"), tracking=m.get("tracking"))
-    if proc.returncode != 0:
-        row["status"] = "failed"
-        row["error"] = (proc.stderr or proc.stdout)[-2000:]
-    return row
+    from dgslam.sweep.runner import run_task
+
+    return run_task(bench_task(variant, sequence, config, overrides, out_dir, timeout, threads))
 
 
 def fmt(v, spec):

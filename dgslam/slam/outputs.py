@@ -6,7 +6,8 @@ Layout::
     log.txt              the run's log (tracking fallbacks, Gaussian-cap warnings, ...)
     metrics.json         status (running | interrupted | evaluating | failed | done), counts, timing, peak memory, a trace
                          of [frames, loop seconds, resident MiB, Gaussians, keyframes] every output.save_every frames;
-                         frames_lost, relocalisations, losses; ATE/recon/render metrics
+                         frames_lost, relocalisations, losses (and loss_times: their first and last time stamps);
+                         keyframe_dynamic [frame, time stamp, dynamic fraction] per keyframe; ATE/recon/render metrics
     checkpoint/          the last checkpoint (dgslam/slam/checkpoint.py), while the run is unfinished
     spill/               keyframe images beyond mapping.keyframes_in_memory, while the run is unfinished
     traj_est.txt         every tracked frame's camera-to-world pose, TUM format (while running: the online poses so far);
@@ -210,6 +211,9 @@ class RunWriter:
             mean_dynamic_fraction=float(np.mean([k.dynamic_fraction for k in result.keyframes])) if result.keyframes else None,
             run_wall_s=wall, **mesh_info,
             frames_lost=len(result.frames_lost), relocalisations=result.relocalisations, losses=result.losses,
+            loss_times=result.loss_times,
+            keyframe_dynamic=[[k.frame_index, round(float(k.timestamp), 6), round(float(k.dynamic_fraction), 5)]
+                              for k in result.keyframes],
             frames_skipped=len(result.frames_skipped), pose_check_failures=result.pose_check_failures,
         )
 

@@ -93,6 +93,7 @@ class SLAMResult:
     timing: dict[str, float] = field(default_factory=dict)
     frames_lost: list[int] = field(default_factory=list)  # frames with no pose (tracking lost; not in ``poses``)
     losses: list[list[int]] = field(default_factory=list)  # [first, last] frame of each loss
+    loss_times: list[list[float]] = field(default_factory=list)  # [first, last] time stamp (s) of each loss
     relocalisations: int = 0
     frames_skipped: list[int] = field(default_factory=list)  # frames dropped because their time stamp went back
     pose_check_failures: int = 0  # tracked poses that failed the consistency check
@@ -166,6 +167,7 @@ class DGSLAM:
         self.lost = False
         self.frames_lost: list[int] = []
         self.losses: list[list[int]] = []
+        self.loss_times: list[list[float]] = []  # [first, last] time stamp (s) of each loss, as ``losses``
         self.relocalisations = 0
         self.pose_check_failures = 0  # tracked poses that failed the consistency check (then relocalised or lost)
         self._in_loss = False  # the last frame got no pose
@@ -333,7 +335,9 @@ class DGSLAM:
         first = not self._in_loss
         if first:
             self.losses.append([int(frame.index), int(frame.index)])
+            self.loss_times.append([float(frame.timestamp), float(frame.timestamp)])
         self.losses[-1][1] = int(frame.index)
+        self.loss_times[-1][1] = float(frame.timestamp)
         self._in_loss = True
         if relocalise and not self.lost:
             self.lost = True
@@ -735,6 +739,7 @@ class DGSLAM:
             keyframe_poses=poses[kf_idx] if kf_idx else np.zeros((0, 4, 4)), mapper=self.mapper,
             keyframes=self.keyframes, dynamic_masks=self.dynamic_masks, timing=dict(self.timing),
             frames_lost=list(self.frames_lost), losses=[list(x) for x in self.losses],
+            loss_times=[list(x) for x in self.loss_times],
             relocalisations=self.relocalisations, frames_skipped=list(self.frames_skipped),
             pose_check_failures=self.pose_check_failures,
         )

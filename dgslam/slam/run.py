@@ -21,6 +21,7 @@ from dgslam.slam import checkpoint
 from dgslam.slam.config import SLAMConfig, load_slam_config
 from dgslam.slam.outputs import RunWriter
 from dgslam.slam.pipeline import DGSLAM
+from dgslam.slam.worker import MappingWorkerError
 from dgslam.utils.cli import resolve_device
 
 log = logging.getLogger("dgslam.slam")
@@ -81,12 +82,15 @@ def read_resume_checkpoint(cfg: SLAMConfig) -> "checkpoint.Checkpoint":
 
 
 def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, frontend_factory=None,
-                    resume: bool = False) -> dict:
+                    resume: bool = False, viewer_port: Optional[int] = None, viewer_wait: float = 0.0,
+                    on_viewer=None) -> dict:
     """Run DG-SLAM as ``cfg`` says; returns the final ``metrics.json`` content.
 
     ``resume``: continue from the last checkpoint in ``cfg.output.dir`` (:class:`dgslam.slam.checkpoint.CheckpointError`
     when there is none or its config differs). ``sequence`` replaces the loader (tests); ``frontend_factory`` replaces
-    the front end (tests).
+    the front end (tests). ``viewer_port``: serve the live page (dgslam/viz/live.py; viser is imported only then) on
+    127.0.0.1 at that port (0 = a free one); ``on_viewer(url)`` is told where; ``viewer_wait``: seconds the page stays
+    up after the run (``inf`` = until Ctrl-C).
     """
     from dgslam.config import to_dict
     from dgslam.data import load_sequence
@@ -101,6 +105,7 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
     setup = {"sequence_s": time.perf_counter() - t_setup}
     writer = RunWriter(cfg.output.dir, cfg, resume=ck is not None)
     slam = None
+    live = None
     try:
         t1 = time.perf_counter()
         semantic = FrameAlignedSemantic(make_semantic_provider(cfg.masks.semantic, seq.path), getattr(seq, "geometry", None))
@@ -115,6 +120,10 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
             log.info("resumed from the checkpoint after %d frames (next frame: sequence index %d)", ck.frames, start)
             writer.write_metrics(resumed_at_frame=ck.frames, resumes=int(writer.metrics.get("resumes", 0)) + 1)
         saver = CheckpointSaver(cfg, to_dict(cfg), slam.keyframes_made, ck.store if ck is not None else None)
+        if viewer_port is not None:
+            live = start_viewer(viewer_port, seq, slam)
+            if on_viewer is not None:
+                on_viewer(live.url)
         setup["models_s"] = time.perf_counter() - t1
         t1 = time.perf_counter()
         setup["kernel"] = warm_up_renderer(cfg, device)
@@ -138,6 +147,8 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
             for frame in prefetch(frames_only(seq, start), cfg.slam.prefetch_frames):
                 slam.step(frame)
                 position = int(frame.index) + 1
+                if live is not None:
+                    live.after_frame(slam, frame)
                 writer.progress(slam, loop_before + time.perf_counter() - t0)
                 saver.after_frame(slam, position, loop_before + time.perf_counter() - t0)
                 if stop.requested:
@@ -153,6 +164,7 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
             if slam.num_frames:
                 saver.save(slam, position, loop_before + time.perf_counter() - t0)
             writer.interrupted(slam)
+            write_run_report(writer.dir)
             return writer.metrics
         result = slam.finish(prefetch(frames_only(seq), cfg.slam.prefetch_frames))
         loop_s = loop_before + time.perf_counter() - t0
@@ -161,6 +173,10 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
         writer.final(result, slam.num_frames, loop_s)
         evaluate_run(writer, seq)
         writer.write_metrics(status="done")
+        write_run_report(writer.dir)
+        if live is not None:
+            live.finished(slam)
+            hold_viewer(live, viewer_wait)
         checkpoint.remove(writer.dir)  # the run is complete: nothing left to resume
         shutil.rmtree(writer.dir / SPILL_DIR, ignore_errors=True)  # keyframe images kept on disk during the run
         return writer.metrics
@@ -168,11 +184,54 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
         if slam is not None:
             slam.close(wait=False)  # the running mapping task ends, the queued ones are dropped: the map is stable
         writer.failed(slam, e)
+        if not isinstance(e, (OSError, MappingWorkerError)):  # no further writes after a failed write
+            write_run_report(writer.dir)
         raise
     finally:
         if slam is not None:
             slam.close(wait=False)
+        if live is not None:
+            live.close()
         writer.close()
+
+
+def start_viewer(port: int, seq, slam: DGSLAM):
+    """The live page of this run (ground truth shown where the sequence has it: display and scoring only)."""
+    from dgslam.viz.live import LiveViewer
+
+    gt = None
+    if seq.ground_truth is not None:
+        from dgslam.eval.trajectory import Trajectory
+
+        g = Trajectory.from_ground_truth(seq.ground_truth)
+        ok = np.isfinite(g.poses).all(axis=(1, 2))
+        gt = (np.asarray(g.timestamps)[ok], np.asarray(g.poses)[ok, :3, 3])
+    live = LiveViewer(port=port, gt=gt, intr=slam.intr, title=f"dgslam: {Path(str(seq.path)).name}")
+    log.info("viewer: %s", live.url)
+    return live
+
+
+def hold_viewer(live, seconds: float) -> None:
+    """Keep the page up ``seconds`` after the run (``inf``: until Ctrl-C)."""
+    if seconds <= 0:
+        return
+    end = time.monotonic() + seconds
+    try:
+        while time.monotonic() < end:
+            time.sleep(min(0.5, max(0.0, end - time.monotonic())))
+    except KeyboardInterrupt:
+        pass
+
+
+def write_run_report(run_dir: Path) -> None:
+    """``report.png`` / ``report.html`` (dgslam/viz/report.py) of the run folder; a failure is logged, never raised
+    (the run's results stand without their picture)."""
+    from dgslam.viz.report import write_report
+
+    try:
+        write_report(run_dir)
+    except Exception as e:  # noqa: BLE001 - a figure must not fail a finished run
+        log.warning("report.png not written: %s: %s", type(e).__name__, e)
 
 
 class CheckpointSaver:
@@ -328,6 +387,9 @@ def evaluate_run(writer: RunWriter, seq) -> None:
     if seq.ground_truth is not None:
         gt = Trajectory.from_ground_truth(seq.ground_truth)
         if len(gt):
+            from dgslam.eval.trajectory import write_trajectory
+
+            write_trajectory(out / "traj_gt.txt", gt)  # for the report and the viewer (scoring only)
             from dgslam.eval.recon import first_pose_alignment
 
             est = read_trajectory(out / "traj_est.txt")

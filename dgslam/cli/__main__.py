@@ -1,0 +1,5 @@
+import sys
+
+from dgslam.cli import main
+
+sys.exit(main())
