@@ -330,3 +330,31 @@ def test_live_viewer_and_run_folder_viewer_in_headless_chromium(seq_dir, tmp_pat
             view.close()
     finally:
         drv.quit()
+
+
+def test_splat_covariances_are_the_maps_gaussians():
+    """The viewer's covariances are R diag(s^2) R^T of the map's rotation (the project's quaternion convention, xyzw)
+    and scales; colours the DC term's; opacities as they are; ``max_count`` keeps the most opaque."""
+    import torch
+
+    from dgslam.geometry.se3 import quat_to_rotmat
+    from dgslam.viz.viewer import gaussians_for_viser
+
+    rng = np.random.default_rng(0)
+    n = 50
+    q = rng.standard_normal((n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    s = rng.uniform(0.01, 0.2, (n, 3))
+    op = rng.uniform(0, 1, n)
+    dc = rng.standard_normal((n, 3))
+    out = gaussians_for_viser(rng.standard_normal((n, 3)), s, q, op, dc)
+    R = quat_to_rotmat(torch.from_numpy(q)).numpy()
+    for i in range(0, n, 7):
+        ref = R[i] @ np.diag(s[i] ** 2) @ R[i].T
+        assert np.allclose(out["covariances"][i], ref, atol=1e-6)
+        # a sample direction: the variance along R's first axis is s_x^2
+        assert float(R[i][:, 0] @ out["covariances"][i] @ R[i][:, 0]) == pytest.approx(s[i, 0] ** 2, rel=1e-4)
+    assert np.allclose(out["rgbs"], np.clip(0.5 + 0.28209479177387814 * dc, 0, 1), atol=1e-6)
+    assert np.allclose(out["opacities"][:, 0], op, atol=1e-6)
+    top = gaussians_for_viser(rng.standard_normal((n, 3)), s, q, op, dc, max_count=10)
+    assert len(top["centers"]) == 10 and top["opacities"].min() >= np.sort(op)[-10] - 1e-6

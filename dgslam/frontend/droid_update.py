@@ -19,7 +19,6 @@ import torch
 from dgslam.frontend.network.checkpoint import load_droid_checkpoint
 from dgslam.frontend.network.corr import CorrPyramid
 from dgslam.frontend.network.droid_net import DroidNet
-from dgslam.frontend.network.update_module import CORR_LEVELS, CORR_RADIUS
 from dgslam.frontend.update import FlowRevision
 
 if TYPE_CHECKING:
@@ -93,7 +92,7 @@ class DroidUpdate:
         if st is None:
             fa, fb = self._frame(a), self._frame(b)
             st = {
-                "corr": CorrPyramid(fa["fmap"][None], fb["fmap"][None], CORR_LEVELS, CORR_RADIUS),
+                "corr": CorrPyramid(fa["fmap"][None], fb["fmap"][None], self.net.size.corr_levels, self.net.size.corr_radius),
                 "hidden": fa["net"].clone(),
                 "target": coords.clone(),
             }
@@ -142,6 +141,6 @@ class DroidUpdate:
         fa, fb = self._frame(idx_a), self._frame(idx_b)
         h, w = fa["fmap"].shape[-2:]
         grid = coords_grid(h, w, self.device)[None]
-        corr = CorrPyramid(fa["fmap"][None], fb["fmap"][None], CORR_LEVELS, CORR_RADIUS)(grid)
+        corr = CorrPyramid(fa["fmap"][None], fb["fmap"][None], self.net.size.corr_levels, self.net.size.corr_radius)(grid)
         _, delta, _ = self.net.update(fa["net"][None], fa["inp"][None], corr)
         return float(delta.norm(dim=-1).mean()) * 8.0

@@ -66,13 +66,13 @@ class LiveViewer:
             return
         self._last = now
         t, P = slam.current_trajectory()
-        kf = {k: slam.kf_pose[k].numpy().copy() for k in slam.kf_order if k in slam.kf_pose}
+        kf = {k: slam.kf_pose[k].detach().cpu().numpy().copy() for k in slam.kf_order if k in slam.kf_pose}
         mask = slam.dynamic_masks.get(frame.index)
         mask_of = frame.index
         if mask is None and slam.kf_order:
             mask_of = slam.kf_order[-1]
             mask = slam.dynamic_masks.get(mask_of)
-        pose = slam.online_poses[-1].numpy().copy() if (slam.online_poses and frame.index in slam.position) else None
+        pose = slam.online_poses[-1].detach().cpu().numpy().copy() if (slam.online_poses and frame.index in slam.position) else None
         stats = {"frames": slam.num_frames, "frames/s": (slam.num_frames - self._n0) / max(now - self._t0, 1e-9),
                  "keyframes": len(slam.kf_order), "Gaussians": int(slam.map_size),
                  "tracking": "lost" if slam.lost else "ok"}
@@ -95,7 +95,7 @@ class LiveViewer:
     def finished(self, slam, run_dir=None) -> None:
         """After the run: the final map, trajectory and counts (the page stays up until :meth:`close`)."""
         t, P = slam.current_trajectory()
-        kf = {k: slam.kf_pose[k].numpy().copy() for k in slam.kf_order if k in slam.kf_pose}
+        kf = {k: slam.kf_pose[k].detach().cpu().numpy().copy() for k in slam.kf_order if k in slam.kf_pose}
         splats = snapshot_map(slam.mapper.gmap, self.max_splats)
         stats = {"frames": slam.num_frames, "keyframes": len(slam.kf_order), "Gaussians": len(slam.mapper),
                  "tracking": "finished"}

@@ -12,7 +12,7 @@ from typing import Mapping
 
 import torch
 
-from dgslam.frontend.network.droid_net import DroidNet
+from dgslam.frontend.network.droid_net import DroidNet, NetSize
 
 Tensor = torch.Tensor
 
@@ -55,7 +55,8 @@ def load_droid_state(net: DroidNet, raw: Mapping[str, Tensor], source: str = "<s
 
 
 def load_droid_checkpoint(path: str | Path, device: torch.device) -> DroidNet:
-    """Read ``droid.pth`` (a state dict, possibly under a ``state_dict``/``model`` key) -> DroidNet in eval mode."""
+    """Read ``droid.pth`` (a state dict, possibly under a ``state_dict``/``model`` key) or a checkpoint of
+    ``scripts/train_update.py`` (``model`` plus ``net_size``: the network of that size) -> DroidNet in eval mode."""
     path = Path(path).expanduser()
     if not path.is_file():
         raise FileNotFoundError(f"frontend.weights: checkpoint not found: {path}")
@@ -63,6 +64,15 @@ def load_droid_checkpoint(path: str | Path, device: torch.device) -> DroidNet:
         raw = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - re-raised with the file name
         raise CheckpointError(f"{path}: cannot read as a torch checkpoint: {e}") from None
+    size = NetSize()
+    if isinstance(raw, Mapping) and isinstance(raw.get("net_size"), Mapping):
+        try:
+            size = NetSize(**raw["net_size"])
+        except TypeError as e:
+            raise CheckpointError(f"{path}: net_size {dict(raw['net_size'])} is not a network size ({e})") from None
+        if not isinstance(raw.get("model"), Mapping):
+            raise CheckpointError(f"{path}: a training checkpoint without its model state")
+        raw = raw["model"]
     if isinstance(raw, Mapping) and not any(isinstance(v, Tensor) for v in raw.values()):
         for key in ("state_dict", "model"):
             if isinstance(raw.get(key), Mapping):
@@ -70,5 +80,5 @@ def load_droid_checkpoint(path: str | Path, device: torch.device) -> DroidNet:
                 break
     if not isinstance(raw, Mapping):
         raise CheckpointError(f"{path}: expected a state dict, got {type(raw).__name__}")
-    net = load_droid_state(DroidNet(), raw, str(path))
+    net = load_droid_state(DroidNet(size), raw, str(path))
     return net.to(device).eval()

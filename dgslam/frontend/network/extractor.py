@@ -54,16 +54,17 @@ class ResidualBlock(nn.Module):
 class BasicEncoder(nn.Module):
     """Image [B, N, 3, H, W] (normalised) -> features [B, N, output_dim, H/8, W/8]."""
 
-    def __init__(self, output_dim: int = 128, norm: str = "batch"):
+    def __init__(self, output_dim: int = 128, norm: str = "batch", base_dim: int = BASE_DIM):
         super().__init__()
         self.norm_fn = norm
-        self.norm1 = make_norm(norm, BASE_DIM) if norm != "group" else nn.GroupNorm(8, BASE_DIM)
-        self.conv1 = nn.Conv2d(3, BASE_DIM, 7, stride=2, padding=3)
+        b = base_dim
+        self.norm1 = make_norm(norm, b) if norm != "group" else nn.GroupNorm(8, b)
+        self.conv1 = nn.Conv2d(3, b, 7, stride=2, padding=3)
         self.relu1 = nn.ReLU(inplace=True)
-        self.layer1 = self._layer(BASE_DIM, BASE_DIM, norm, 1)
-        self.layer2 = self._layer(BASE_DIM, 2 * BASE_DIM, norm, 2)
-        self.layer3 = self._layer(2 * BASE_DIM, 4 * BASE_DIM, norm, 2)
-        self.conv2 = nn.Conv2d(4 * BASE_DIM, output_dim, 1)
+        self.layer1 = self._layer(b, b, norm, 1)
+        self.layer2 = self._layer(b, 2 * b, norm, 2)
+        self.layer3 = self._layer(2 * b, 4 * b, norm, 2)
+        self.conv2 = nn.Conv2d(4 * b, output_dim, 1)
         for m in self.modules():
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")

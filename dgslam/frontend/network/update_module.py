@@ -42,13 +42,13 @@ def scatter_mean(x: Tensor, index: Tensor, num: int) -> Tensor:
 class GraphAgg(nn.Module):
     """Pools edge hidden states per source frame -> damping eta [U, h, w] and upmask [U, 576, h, w]."""
 
-    def __init__(self):
+    def __init__(self, hidden: int = 128):
         super().__init__()
-        self.conv1 = nn.Conv2d(128, 128, 3, padding=1)
-        self.conv2 = nn.Conv2d(128, 128, 3, padding=1)
+        self.conv1 = nn.Conv2d(hidden, hidden, 3, padding=1)
+        self.conv2 = nn.Conv2d(hidden, hidden, 3, padding=1)
         self.relu = nn.ReLU(inplace=True)
-        self.eta = nn.Sequential(nn.Conv2d(128, 1, 3, padding=1), GradientClip(), nn.Softplus())
-        self.upmask = nn.Sequential(nn.Conv2d(128, UPMASK_CHANNELS, 1, padding=0))
+        self.eta = nn.Sequential(nn.Conv2d(hidden, 1, 3, padding=1), GradientClip(), nn.Softplus())
+        self.upmask = nn.Sequential(nn.Conv2d(hidden, UPMASK_CHANNELS, 1, padding=0))
 
     def forward(self, net: Tensor, ii: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """net [E, 128, h, w], ii [E] -> (eta [U, h, w], upmask [U, 576, h, w], unique ii [U] sorted)."""
@@ -61,24 +61,30 @@ class GraphAgg(nn.Module):
 
 
 class UpdateModule(nn.Module):
-    """One recurrent update of E edges (batch-free form of DROID's ``UpdateModule``)."""
+    """One recurrent update of E edges (batch-free form of DROID's ``UpdateModule``).
 
-    def __init__(self):
+    ``hidden``: GRU state and head widths (= the context encoder's half); ``corr_planes``: correlation channels
+    (levels x (2 radius + 1)^2); ``corr_dim`` / ``flow_dim``: the two encoders' outputs. The defaults are
+    ``droid.pth``'s (128, 196, 128, 64).
+    """
+
+    def __init__(self, hidden: int = 128, corr_planes: int = CORR_PLANES, corr_dim: int = 128, flow_dim: int = 64):
         super().__init__()
+        c, f = corr_dim, flow_dim
         self.corr_encoder = nn.Sequential(
-            nn.Conv2d(CORR_PLANES, 128, 1, padding=0), nn.ReLU(inplace=True), nn.Conv2d(128, 128, 3, padding=1), nn.ReLU(inplace=True)
+            nn.Conv2d(corr_planes, c, 1, padding=0), nn.ReLU(inplace=True), nn.Conv2d(c, c, 3, padding=1), nn.ReLU(inplace=True)
         )
         self.flow_encoder = nn.Sequential(
-            nn.Conv2d(4, 128, 7, padding=3), nn.ReLU(inplace=True), nn.Conv2d(128, 64, 3, padding=1), nn.ReLU(inplace=True)
+            nn.Conv2d(4, c, 7, padding=3), nn.ReLU(inplace=True), nn.Conv2d(c, f, 3, padding=1), nn.ReLU(inplace=True)
         )
         self.weight = nn.Sequential(
-            nn.Conv2d(128, 128, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(128, 2, 3, padding=1), GradientClip(), nn.Sigmoid()
+            nn.Conv2d(hidden, hidden, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(hidden, 2, 3, padding=1), GradientClip(), nn.Sigmoid()
         )
         self.delta = nn.Sequential(
-            nn.Conv2d(128, 128, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(128, 2, 3, padding=1), GradientClip()
+            nn.Conv2d(hidden, hidden, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(hidden, 2, 3, padding=1), GradientClip()
         )
-        self.gru = ConvGRU(128, 128 + 128 + 64)
-        self.agg = GraphAgg()
+        self.gru = ConvGRU(hidden, hidden + c + f)
+        self.agg = GraphAgg(hidden)
 
     def forward(self, net: Tensor, inp: Tensor, corr: Tensor, motion: Optional[Tensor] = None, ii: Optional[Tensor] = None):
         """net, inp [E, 128, h, w]; corr [E, 196, h, w]; motion [E, 4, h, w] (flow, residual; zeros if None).

@@ -1,0 +1,144 @@
+"""Training the update operator (dgslam/train): the data stream's determinism, the differentiable BA against finite
+differences, a ``configs/train/tiny.yaml`` run that lowers the training loss and writes a checkpoint the front end
+loads strictly and runs, and a resumed run that continues the same schedule to the same weights."""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dgslam.config import load_typed
+from dgslam.train.config import TrainConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "configs" / "train" / "tiny.yaml"
+
+
+def _cfg(tmp: Path, *extra: str) -> TrainConfig:
+    return load_typed(TrainConfig, TINY, [f"data.cache_dir={tmp / 'cache'}", "threads=1", *extra])
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("train_cache")
+
+
+def test_clip_stream_is_a_function_of_the_seed(cache):
+    from dgslam.train.data import ClipDataset, load_sequences
+
+    cfg = _cfg(cache)
+    entries = load_sequences(cfg.data, "train")
+    a = ClipDataset(entries, 4, 2, 6, seed=0)
+    b = ClipDataset(load_sequences(cfg.data, "train"), 4, 2, 6, seed=0)
+    c = ClipDataset(entries, 4, 2, 6, seed=1)
+    for k in range(6):
+        x, y = a[k], b[k]
+        assert torch.equal(x["images"], y["images"]) and torch.equal(x["frames"], y["frames"])
+        assert torch.equal(x["dynamic"], y["dynamic"]) and torch.equal(x["poses"], y["poses"])
+        gaps = np.diff(x["frames"].numpy())
+        assert len(set(gaps)) == 1 and 1 <= gaps[0] <= 2  # clip_len frames, one gap in [1, max_gap]
+    assert any(not torch.equal(a[k]["frames"], c[k]["frames"]) for k in range(6))
+    assert a[0]["dynamic"].any()  # the synthetic clips carry their moving objects
+    with pytest.raises(ValueError, match="both training and validation"):
+        load_sequences(_cfg(cache, "data.val_seeds=[0]").data, "val")
+
+
+def test_dense_ba_gradients_match_finite_differences():
+    from dgslam.frontend.ba import BAParams, dense_ba
+    from dgslam.geometry import se3
+    from dgslam.geometry.camera import Intrinsics
+    from dgslam.geometry.projective import reproject
+
+    torch.manual_seed(0)
+    N, h, w = 3, 4, 5
+    intr = Intrinsics(fx=5.0, fy=5.0, cx=2.0, cy=1.5, width=w, height=h)
+    poses = torch.stack([se3.se3_exp(0.05 * torch.randn(6, dtype=torch.float64)) for _ in range(N)])
+    disps = 0.5 + 0.3 * torch.rand(N, h, w, dtype=torch.float64)
+    ii, jj = torch.tensor([0, 1, 1, 2, 0, 2]), torch.tensor([1, 0, 2, 1, 2, 0])
+    coords = reproject(poses, disps, intr, ii, jj).coords
+    target = (coords + 0.1 * torch.randn_like(coords)).detach().requires_grad_(True)
+    weight = (0.5 + 0.5 * torch.rand(len(ii), h, w, 2, dtype=torch.float64)).requires_grad_(True)
+    eta = (0.01 + 0.01 * torch.rand(N, h, w, dtype=torch.float64)).requires_grad_(True)
+    prior = 0.6 * torch.ones(N, h, w, dtype=torch.float64)
+    fixed = torch.tensor([True, False, False])
+
+    def f(t, wt, et):
+        P, D = dense_ba(poses, disps, intr, ii, jj, t, wt, fixed, BAParams(prior_weight=0.1), iters=2,
+                        disp_prior=prior, eta=et)
+        return P[1:, :3, :], D
+
+    assert torch.autograd.gradcheck(f, (target, weight, eta), eps=1e-6, atol=1e-5)
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.slow
+def test_tiny_run_learns_and_its_checkpoint_drives_the_front_end(cache, tmp_path):
+    from dgslam.data.frame import Frame
+    from dgslam.frontend.config import FrontendConfig
+    from dgslam.frontend.droid_update import DroidUpdate
+    from dgslam.frontend.frontend import Frontend
+    from dgslam.frontend.network.checkpoint import load_droid_checkpoint
+    from dgslam.frontend.network.droid_net import NetSize
+    from dgslam.train.data import load_sequences
+    from dgslam.train.loop import train
+
+    cfg = _cfg(cache)
+    out = tmp_path / "run"
+    val = train(cfg, out, progress=False, command="test")
+    rows = _rows(out / "train_log.csv")
+    assert len(rows) == cfg.optim.steps // cfg.log_every
+    first, last = float(rows[0]["loss"]), np.mean([float(r["loss"]) for r in rows[-2:]])
+    assert last < 0.7 * first, (first, last)  # a real decrease, not noise
+    assert float(rows[-1]["epe"]) < float(rows[0]["epe"])
+    assert np.isfinite(val["epe"]) and np.isfinite(val["ate_cm"])
+    ck = torch.load(out / "model.pth", weights_only=True)
+    assert ck["net_size"]["context_dim"] == cfg.model.context_dim and ck["command"] == "test"
+    assert sorted(p.name for p in out.glob("step_*.pth")) == ["step_000020.pth", "step_000040.pth"]
+    # the front end loads every checkpoint strictly, at the size recorded in it, and tracks with it
+    for name in ("model.pth", "last.pth", "step_000020.pth"):
+        net = load_droid_checkpoint(out / name, torch.device("cpu"))
+        assert net.size == NetSize(**ck["net_size"])
+    fcfg = FrontendConfig(weights=str(out / "model.pth"), filter_thresh=0.5, keyframe_thresh=0.1, iters1=2, iters2=1,
+                          frontend_window=5, max_factors=12)
+    seq = load_sequences(cfg.data, "train")[0].seq
+    op = DroidUpdate.from_checkpoint(fcfg, out / "model.pth", torch.device("cpu"))
+    fe = Frontend(fcfg, seq.intrinsics, torch.device("cpu"), update_op=op)
+    for k in range(8):
+        f = seq[k]
+        fe.track(Frame(k, f.timestamp, f.rgb, f.depth, f.intrinsics))
+    poses = fe.finalize()
+    assert poses.shape == (8, 4, 4) and torch.isfinite(poses).all()
+
+
+@pytest.mark.slow
+def test_resume_continues_the_same_schedule(cache, tmp_path):
+    from dgslam.train.loop import TrainError, train
+
+    cfg = _cfg(cache, "optim.steps=12", "checkpoint_every=6", "log_every=3", "val_clips=1")
+    whole = tmp_path / "whole"
+    train(cfg, whole, progress=False)
+    part = tmp_path / "part"
+    train(cfg, part, progress=False, stop_after=6)
+    assert not (part / "model.pth").exists()
+    with pytest.raises(TrainError, match="already holds"):
+        train(cfg, part, progress=False)
+    with pytest.raises(TrainError, match="optim.lr"):
+        train(_cfg(cache, "optim.steps=12", "checkpoint_every=6", "log_every=3", "val_clips=1", "optim.lr=0.01"),
+              part, resume=True, progress=False)
+    train(cfg, part, resume=True, progress=False)
+    a = torch.load(whole / "model.pth", weights_only=True)["model"]
+    b = torch.load(part / "model.pth", weights_only=True)["model"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-5, atol=1e-6)
+    ra, rb = _rows(whole / "train_log.csv"), _rows(part / "train_log.csv")
+    assert [r["step"] for r in ra] == [r["step"] for r in rb]
+    assert [float(r["lr"]) for r in ra] == pytest.approx([float(r["lr"]) for r in rb], rel=1e-9)
+    with pytest.raises(TrainError, match="no checkpoint"):
+        train(cfg, tmp_path / "none", resume=True, progress=False)
