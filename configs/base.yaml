@@ -92,6 +92,7 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
   max_factors: 48  # most active edges; the oldest are retired beyond it
   max_age: 25  # updates; older active edges become inactive (frozen target/weight, still in BA)
   use_inactive: true  # inactive edges within the window still enter the BA
+  inactive_margin: 3  # keyframes: inactive edges enter the BA (and are kept) only while both their frames are among the last frontend_window + this keyframes (DROID: 3); older ones are dropped, so the BA and the edge store stay bounded over a long run
   iters1: 2  # update+BA rounds for a new keyframe before the redundancy check (DROID: 4; the classical flow is cached per pair, so fewer suffice)
   iters2: 1  # further rounds when the keyframe is kept (DROID: 2)
   ba_iters: 2  # Gauss-Newton steps per update round
@@ -165,6 +166,7 @@ recovery:  # tracking loss: unusable frames, pose checks, relocalisation (dgslam
   ransac_threshold: 0.05  # relocalisation: metres; a correspondence is an inlier when the fit moves it this close to its match
   min_inliers: 30  # relocalisation: a fit needs at least this many inlier correspondences ...
   min_inlier_fraction: 0.3  # ... and at least this fraction of the correspondences the flow gave
+  min_overlap_agreeing: 0.05  # tracking check: an overlap below min_overlap but at least this passes when the agreement is at least confirm_consistent (relocalisation always needs min_overlap)
   confirm_consistent: 0.6  # relocalisation: the fitted pose must pass the consistency check against its keyframe with at least this agreement (and min_overlap)
 mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   iters: 40  # optimisation iterations per keyframe (paper: 40)

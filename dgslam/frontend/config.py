@@ -44,6 +44,7 @@ class FrontendConfig:
     max_factors: int = 48  # most active edges; the oldest are retired beyond it
     max_age: int = 25  # updates; older active edges become inactive (frozen target/weight, still in BA)
     use_inactive: bool = True  # inactive edges within the window still enter the BA
+    inactive_margin: int = 3  # keyframes: inactive edges enter the BA (and are kept) only while both their frames are among the last frontend_window + this keyframes (DROID: 3); older ones are dropped, so the BA and the edge store stay bounded over a long run
     iters1: int = 2  # update+BA rounds for a new keyframe before the redundancy check (DROID: 4; the classical flow is cached per pair, so fewer suffice)
     iters2: int = 1  # further rounds when the keyframe is kept (DROID: 2)
     # --- dense bundle adjustment (dgslam.frontend.ba)

@@ -164,6 +164,10 @@ class FactorGraph:
             src = hit.float().argmax(1)
             if bool(has.any()):
                 t, w = self.last.target[src[has]], self.last.weight[src[has]]
+                if self.ii_inac.numel():  # one inactive copy per pair: the newest replaces an older one
+                    old = torch.isin(self.ii_inac * 1_000_000 + self.jj_inac, key[has])
+                    if bool(old.any()):
+                        self._keep_inactive(~old)
                 self.ii_inac = torch.cat([self.ii_inac, ii[has]])
                 self.jj_inac = torch.cat([self.jj_inac, jj[has]])
                 self.target_inac = t if self.target_inac is None else torch.cat([self.target_inac, t])
@@ -187,6 +191,17 @@ class FactorGraph:
             k = (self.ii_inac != frame) & (self.jj_inac != frame)
             self.ii_inac, self.jj_inac = self.ii_inac[k], self.jj_inac[k]
             self.target_inac, self.weight_inac = self.target_inac[k], self.weight_inac[k]
+
+    def _keep_inactive(self, keep: Tensor) -> None:
+        self.ii_inac, self.jj_inac = self.ii_inac[keep], self.jj_inac[keep]
+        self.target_inac, self.weight_inac = self.target_inac[keep], self.weight_inac[keep]
+
+    def prune_inactive(self, frames: set[int]) -> None:
+        """Drop the inactive edges with a frame outside ``frames`` (they will not enter a BA again)."""
+        if self.ii_inac.numel():
+            k = self.inactive_within(frames)
+            if not bool(k.all()):
+                self._keep_inactive(k)
 
     def inactive_within(self, frames: set[int]) -> Tensor:
         """Bool [E_inac]: inactive edges whose both frames are in ``frames``."""

@@ -628,7 +628,10 @@ class Frontend:
             return
         win = set(window if window is not None else self.kf_order[-cfg.frontend_window :])
         frames = set(ii.tolist()) | set(jj.tolist())
-        inac = g.inactive_within(frames | win) if (cfg.use_inactive and edges is None) else None
+        recent = set(self.kf_order[-(cfg.frontend_window + cfg.inactive_margin):])
+        if edges is None:
+            g.prune_inactive(recent)
+        inac = g.inactive_within(recent) if (cfg.use_inactive and edges is None) else None
         if inac is not None and inac.numel():
             frames |= set(g.ii_inac[inac].tolist()) | set(g.jj_inac[inac].tolist())
         frames = sorted(frames, key=self.kf_order.index)

@@ -468,7 +468,7 @@ class DGSLAM:
         pose = torch.as_tensor(tr.pose_c2w).to(torch.float64).cpu()
         if rc.enabled and self.kf_order:
             chk = self._check(frame, rgb, depth, sem, pose)
-            if chk is not None and not chk.passes(rc):
+            if chk is not None and not chk.passes(rc, small_overlap=True):
                 self.frontend.undo_last()
                 self._lose_or_relocalise(pos, frame, rgb, depth, sem,
                                          f"pose inconsistent with keyframe {self.kf_order[-1]} ({chk})")
@@ -555,7 +555,7 @@ class DGSLAM:
             pose = tracking.pose_c2w
         if self.cfg.recovery.enabled:
             chk = self._check(frame, rgb, depth, sem, pose)
-            if chk is not None and not chk.passes(self.cfg.recovery):
+            if chk is not None and not chk.passes(self.cfg.recovery, small_overlap=True):
                 self._lose_or_relocalise(pos, frame, rgb, depth, sem,
                                          f"pose inconsistent with keyframe {self.kf_order[-1]} ({chk})")
                 return

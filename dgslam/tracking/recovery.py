@@ -7,7 +7,11 @@ Three checks, each with its thresholds in :class:`RecoveryConfig` (configs/base.
 2. **geometric consistency** (:func:`depth_consistency`) of a tracked pose against a keyframe whose pose is trusted:
    the frame's static depth, moved by the two poses into the keyframe, must land inside it (``min_overlap``) and
    agree with the keyframe's own depth (``min_consistent``). A pose the front end got wrong after a gap or a fast
-   turn puts the frame's surfaces in front of or behind the keyframe's.
+   turn puts the frame's surfaces in front of or behind the keyframe's. A tracked frame whose overlap is small
+   (the camera has moved far from the last keyframe) but at least ``min_overlap_agreeing``, with an agreement of at
+   least ``confirm_consistent``, passes: so little shared surface agreeing so well is evidence of a right pose, not
+   of a lost one (a fast turn in the crowd preset, frame 521: overlap 12 %, agreement 94 %, NCC 0.99, had been
+   declared lost).
 3. **fine tracking's reliable fraction** (keyframes): fewer static, opaque, depth-consistent pixels against the map's
    render than ``min_fine_reliable`` means the map does not explain the frame at that pose.
 
@@ -48,6 +52,7 @@ class RecoveryConfig:
     ransac_threshold: float = 0.05  # relocalisation: metres; a correspondence is an inlier when the fit moves it this close to its match
     min_inliers: int = 30  # relocalisation: a fit needs at least this many inlier correspondences ...
     min_inlier_fraction: float = 0.3  # ... and at least this fraction of the correspondences the flow gave
+    min_overlap_agreeing: float = 0.05  # tracking check: an overlap below min_overlap but at least this passes when the agreement is at least confirm_consistent (relocalisation always needs min_overlap)
     confirm_consistent: float = 0.6  # relocalisation: the fitted pose must pass the consistency check against its keyframe with at least this agreement (and min_overlap)
 
 
@@ -70,11 +75,17 @@ class Consistency:
     samples: int  # the frame's static depth samples
     photometric: float = float("nan")  # NCC of the grey levels at the depth-consistent samples (nan: not computed)
 
-    def passes(self, cfg: RecoveryConfig, min_consistent: Optional[float] = None) -> bool:
+    def passes(self, cfg: RecoveryConfig, min_consistent: Optional[float] = None, small_overlap: bool = False) -> bool:
+        """``small_overlap``: a tracked frame's check (an overlap in [min_overlap_agreeing, min_overlap) passes with
+        an agreement of at least confirm_consistent); relocalisation candidates need min_overlap."""
         need = cfg.min_consistent if min_consistent is None else min_consistent
         photo_ok = cfg.min_photometric < -0.999 or not self.photometric == self.photometric or \
             self.photometric >= cfg.min_photometric
-        return self.samples > 0 and self.overlap >= cfg.min_overlap and self.consistent >= need and photo_ok
+        if not (self.samples > 0 and self.consistent >= need and photo_ok):
+            return False
+        if self.overlap >= cfg.min_overlap:
+            return True
+        return small_overlap and self.overlap >= cfg.min_overlap_agreeing and self.consistent >= cfg.confirm_consistent
 
     def __str__(self) -> str:
         p = "" if self.photometric != self.photometric else f", grey-level NCC {self.photometric:.2f}"
