@@ -118,6 +118,8 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
             slam.restore(ck.main, ck.worker, ck.store)
             start, loop_before = ck.position, ck.loop_s
             log.info("resumed from the checkpoint after %d frames (next frame: sequence index %d)", ck.frames, start)
+            # the trace of the frames after the checkpoint (done again now) is dropped: one timeline
+            writer.metrics["trace"] = [p for p in writer.metrics.get("trace", []) if p[0] <= ck.frames]
             writer.write_metrics(resumed_at_frame=ck.frames, resumes=int(writer.metrics.get("resumes", 0)) + 1)
         saver = CheckpointSaver(cfg, to_dict(cfg), slam.keyframes_made, ck.store if ck is not None else None)
         if viewer_port is not None:
