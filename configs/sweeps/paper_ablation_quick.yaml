@@ -1,5 +1,6 @@
-# The paper ablation (paper_ablation.yaml) cut to what a 2-core CPU runs in about half an hour: three synthetic
-# dynamic presets and the first real fr1/rpy segment, 40 frames each. BENCHMARKS.md "Ablation" was measured with it.
+# The paper ablation (paper_ablation.yaml) cut to what a 2-core CPU runs in about half an hour: the balloon preset
+# (an "undefined" dynamic object, the paper's reason to ablate on BONN) and the first real fr1/rpy segment, 40 frames
+# each. BENCHMARKS.md "Ablation" was measured with it.
 #   dgslam sweep configs/sweeps/paper_ablation_quick.yaml --out output/paper_ablation_quick
 reference: full
 frames: 40
@@ -7,9 +8,7 @@ set: [output.mesh=false]
 resources: {cpus: 1, memory_gb: 4}
 timeout_s: 3600
 sequences:
-  - {preset: walking_xyz, seed: 0}
   - {preset: balloon, seed: 0}
-  - {preset: crowd, seed: 0}
   - {tum: ../../../shared/data/tum_fr1_rpy_head100, camera: fr1}
 variants:
   full: []

@@ -53,6 +53,8 @@ class RunView:
                 if P is not None:
                     self.kf_pose[int(k)] = P
         v.set_keyframes(self.kf_pose)
+        if self.kf_pose:
+            v.frame_view(self.kf_pose[min(self.kf_pose)])
         self.images = sorted({int(p.name.split("_")[0]) for p in (self.dir / "keyframes").glob("*_input.png")})
         self._iio = iio
         stats = {"frames": m.get("frames"), "keyframes": m.get("keyframes"), "Gaussians": m.get("num_gaussians"),

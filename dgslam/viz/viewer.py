@@ -95,6 +95,7 @@ class MapViewer:
         for name in ("frame", "motion mask", "render"):
             self._images[name] = self.server.gui.add_image(blank, label=name, format="jpeg")
         self._keyframes: dict[int, object] = {}
+        self._framed = False
         self._map = None
         self.map_size = 0
         self.keyframe_count = 0
@@ -127,7 +128,19 @@ class MapViewer:
         self.server.scene.add_line_segments(f"/{name}", seg, np.array(color, np.uint8), thickness=2.0,
                                             thickness_units="screen")
 
+    def frame_view(self, c2w: np.ndarray, distance: float = 1.5) -> None:
+        """The page's starting view: behind and above the camera ``c2w`` (OpenCV axes), looking where it looks,
+        with its up (-y) as the scene's up."""
+        P = np.asarray(c2w, np.float64)
+        c, x, y, z = P[:3, 3], P[:3, 0], P[:3, 1], P[:3, 2]
+        self.server.scene.set_up_direction(tuple(-y))
+        self.server.initial_camera.position = tuple(c - distance * z - 0.5 * distance * y)
+        self.server.initial_camera.look_at = tuple(c + distance * z)
+        self._framed = True
+
     def set_current_camera(self, c2w: np.ndarray, image: Optional[np.ndarray] = None) -> None:
+        if not self._framed:
+            self.frame_view(c2w)
         wxyz, pos = _wxyz(np.asarray(c2w, np.float64))
         self.server.scene.add_camera_frustum("/camera", fov=self.fov_y, aspect=self.aspect, scale=0.15,
                                              color=(220, 40, 40), wxyz=wxyz, position=pos, thickness=3.0,
