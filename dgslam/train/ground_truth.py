@@ -40,21 +40,31 @@ def induced_flow(depth_i: Tensor, T_wi: Tensor, T_wj: Tensor, intr: Intrinsics, 
         (coords ``[H, W, 2]`` float32 pixel (u, v) in frame j, valid ``[H, W]`` bool, z_j ``[H, W]`` float32 depth
         of the point in camera j).
     """
-    H, W = depth_i.shape
+    if tuple(depth_i.shape) != (intr.height, intr.width):
+        raise ValueError(f"depth_i {tuple(depth_i.shape)} does not match the intrinsics' {intr.height}x{intr.width}")
     X = backproject(depth_i.double(), intr)
-    T = relative_pose(T_wi, T_wj)
-    Y = X @ T[:3, :3].T + T[:3, 3]
-    uv, z = project(Y, intr)
-    valid = (depth_i > 0) & (z > min_depth) & torch.isfinite(uv).all(-1)
-    valid &= (uv[..., 0] >= 0) & (uv[..., 0] <= W - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= H - 1)
-    if depth_j is not None:
-        q = uv.round().long()
-        qu, qv = q[..., 0].clamp(0, W - 1), q[..., 1].clamp(0, H - 1)
-        dj = depth_j.double()[qv, qu]
-        valid &= (dj > 0) & ((dj - z).abs() <= occlusion_tol * z)
+    uv, z, valid = _land(X, depth_i > 0, T_wi, T_wj, intr, depth_j, occlusion_tol, min_depth)
     if dynamic_i is not None:
         valid &= ~dynamic_i.bool()
     return uv.float(), valid, z.float()
+
+
+def _land(X: Tensor, has_depth: Tensor, T_wi: Tensor, T_wj: Tensor, intr: Intrinsics, depth_j: Optional[Tensor],
+          occlusion_tol: float, min_depth: float) -> tuple[Tensor, Tensor, Tensor]:
+    """Frame-i camera points ``X [..., 3]`` -> (pixels in frame j ``[..., 2]``, depth there ``[...]``, valid: had
+    depth, in front, inside the image, and not occluded in ``depth_j``)."""
+    W, H = intr.width, intr.height
+    if depth_j is not None and tuple(depth_j.shape) != (H, W):
+        raise ValueError(f"depth_j {tuple(depth_j.shape)} does not match the intrinsics' {H}x{W}")
+    T = relative_pose(T_wi, T_wj)
+    uv, z = project(X @ T[:3, :3].T + T[:3, 3], intr)
+    valid = has_depth & (z > min_depth) & torch.isfinite(uv).all(-1)
+    valid &= (uv[..., 0] >= 0) & (uv[..., 0] <= W - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= H - 1)
+    if depth_j is not None:
+        q = uv.round().long()
+        dj = depth_j.double()[q[..., 1].clamp(0, H - 1), q[..., 0].clamp(0, W - 1)]
+        valid &= (dj > 0) & ((dj - z).abs() <= occlusion_tol * z)
+    return uv, z, valid
 
 
 def grid_flow(depth_i: Tensor, T_wi: Tensor, T_wj: Tensor, intr: Intrinsics, depth_j: Optional[Tensor] = None,
@@ -67,6 +77,8 @@ def grid_flow(depth_i: Tensor, T_wi: Tensor, T_wj: Tensor, intr: Intrinsics, dep
     the sensor depth (and the dynamic label) of pixel ``(8k + 4, 8r + 4)``, half a pixel from it.
     """
     H, W = depth_i.shape
+    if (H, W) != (intr.height, intr.width):
+        raise ValueError(f"depth_i {(H, W)} does not match the intrinsics' {intr.height}x{intr.width}")
     h, w = H // 8, W // 8
     cu = torch.arange(w, device=depth_i.device) * 8 + 4
     cv = torch.arange(h, device=depth_i.device) * 8 + 4
@@ -74,16 +86,7 @@ def grid_flow(depth_i: Tensor, T_wi: Tensor, T_wj: Tensor, intr: Intrinsics, dep
     u = (cu.double() - 0.5)[None].expand(h, w)
     v = (cv.double() - 0.5)[:, None].expand(h, w)
     X = torch.stack([(u - intr.cx) / intr.fx * d, (v - intr.cy) / intr.fy * d, d], -1)
-    T = relative_pose(T_wi, T_wj)
-    Y = X @ T[:3, :3].T + T[:3, 3]
-    uv, z = project(Y, intr)
-    valid = (d > 0) & (z > min_depth) & torch.isfinite(uv).all(-1)
-    valid &= (uv[..., 0] >= 0) & (uv[..., 0] <= W - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= H - 1)
-    if depth_j is not None:
-        q = uv.round().long()
-        qu, qv = q[..., 0].clamp(0, W - 1), q[..., 1].clamp(0, H - 1)
-        dj = depth_j.double()[qv, qu]
-        valid &= (dj > 0) & ((dj - z).abs() <= occlusion_tol * z)
+    uv, z, valid = _land(X, d > 0, T_wi, T_wj, intr, depth_j, occlusion_tol, min_depth)
     dyn = torch.zeros(h, w, dtype=torch.bool, device=depth_i.device)
     if dynamic_i is not None:
         dyn = dynamic_i.bool()[cv][:, cu]
