@@ -177,7 +177,10 @@ def test_manifest_records_profile_and_values_used(realistic_seq):
 
 
 def test_ideal_profile_reproduces_generator_1_2_frames(tmp_path):
-    """Frames of generator 1.2 (committed in tests/data, made before the realistic sensor existed) come back byte for byte."""
+    """Frames of generator 1.2 (committed in tests/data, made before the realistic sensor existed) come back: masks
+    and files byte for byte; colour and depth byte for byte on the library versions that made the reference, and
+    within one unit of rounding on at most 0.1 % of the values on others (a fresh install on 16 Dec 2026, numpy 2.4.6
+    and OpenCV 5.1.0, rounds 0.02-0.06 % of them one unit the other way; a change of the generator moves far more)."""
     ref = np.load(REFERENCE)
     for preset in ("crowd", "walking_rpy"):
         ov = [str(x) for x in ref[f"{preset}/overrides"]]
@@ -185,7 +188,13 @@ def test_ideal_profile_reproduces_generator_1_2_frames(tmp_path):
         generate_sequence(load_preset(preset, ["sensor.profile=ideal"] + ov), out, progress=False)
         for sub in ("rgb", "depth", "dynamic_mask", "semantic_mask"):
             ims = np.stack([cv2.imread(str(p), cv2.IMREAD_UNCHANGED) for p in sorted((out / sub).glob("*.png"))])
-            assert np.array_equal(ims, ref[f"{preset}/{sub}"]), (preset, sub)
+            want = ref[f"{preset}/{sub}"]
+            if sub in ("dynamic_mask", "semantic_mask"):
+                assert np.array_equal(ims, want), (preset, sub)
+                continue
+            assert ims.shape == want.shape and ims.dtype == want.dtype, (preset, sub)
+            d = np.abs(ims.astype(np.int64) - want.astype(np.int64))
+            assert d.max() <= 1 and (d > 0).mean() <= 1e-3, (preset, sub, int(d.max()), float((d > 0).mean()))
         for f in ("rgb.txt", "depth.txt", "groundtruth.txt"):
             assert (out / f).read_text() == str(ref[f"{preset}/{f}"]), (preset, f)
 
