@@ -15,12 +15,12 @@ from dataclasses import dataclass
 import torch
 
 from dgslam.frontend.ba import BAParams, dense_ba
+from dgslam.frontend.droid_update import MOTION_CLAMP
 from dgslam.frontend.network.corr import CorrPyramid
 from dgslam.geometry.camera import Intrinsics
 from dgslam.geometry.projective import cell_grid, reproject
 
 Tensor = torch.Tensor
-MOTION_CLAMP = 64.0  # as the front end (dgslam/frontend/droid_update.py)
 
 
 @dataclass
