@@ -25,42 +25,27 @@ from pathlib import Path
 
 import pytest
 
-from dgslam.data import load_sequence
 from dgslam.eval import read_trajectory
 from dgslam.gaussians.ply import read_ply
 from dgslam.slam.checkpoint import CheckpointError
 from dgslam.slam.run import load_run_config, run_from_config
 
+import tiny_runs
+from tiny_runs import CONFIG
+
 ROOT = Path(__file__).resolve().parents[1]
-CONFIG = "configs/synthetic_slam/walking_xyz.yaml"
 FRAMES = 60
-TINY = [
-    "data.resize=null",
-    "mapping.iters=6",
-    "mapping.min_iters=2",
-    "mapping.first_iters=20",
-    "frontend.filter_thresh=4.0",  # working-res pixels: at 160x120 the default admits too few keyframes
-    "output.save_every=4",
-    "output.mesh=false",
-    "output.keyframe_images=2",
-]
+TINY = tiny_runs.TINY + ["output.keyframe_images=2"]
 
 
 @pytest.fixture(scope="module")
 def sequence_dir(tmp_path_factory):
     """A 60-frame 160x120 synthetic sequence as a TUM-layout folder of its own (the tests damage copies of it)."""
-    base = tmp_path_factory.mktemp("faults")
-    cfg = load_run_config(CONFIG, TINY + [f"data.synthetic_frames={FRAMES}",
-                                          "data.synthetic_overrides=[sensor.width=160, sensor.height=120]",
-                                          f"data.cache_dir={base / 'cache'}"])
-    seq = load_sequence(cfg.data)
-    folder = base / "seq"
-    shutil.copytree(seq.path, folder)
-    return folder
+    return tiny_runs.make_sequence_folder(tmp_path_factory.mktemp("faults"), FRAMES)
 
 
 def _overrides(folder: Path, *extra: str) -> list[str]:
-    return TINY + ["data.dataset=tum", "data.root=/", f"data.sequence={folder}", *extra]
+    return tiny_runs.tum_overrides(folder, TINY, *extra)
 
 
 def _run(folder: Path, out: Path, *extra: str) -> dict:

@@ -26,29 +26,23 @@ from dgslam.data import load_sequence
 from dgslam.eval import ate, read_trajectory
 from dgslam.slam.run import load_run_config, run_from_config
 
+import tiny_runs
+from tiny_runs import CONFIG
+
 ROOT = Path(__file__).resolve().parents[1]
-CONFIG = "configs/synthetic_slam/walking_xyz.yaml"
 FRAMES = 16
 SWEEP_FRAMES = 10  # frames per sweep run (6 runs through Ray, 2 again on resume, 1 separate)
 ARTIFACTS = ROOT / "output" / "test-artifacts"
-TINY = ["data.resize=null", "mapping.iters=6", "mapping.min_iters=2", "mapping.first_iters=20",
-        "frontend.filter_thresh=4.0", "output.save_every=4", "output.mesh=false", "output.keyframe_images=3"]
+TINY = tiny_runs.TINY + ["output.keyframe_images=3"]
 
 
 @pytest.fixture(scope="module")
 def seq_dir(tmp_path_factory):
-    base = tmp_path_factory.mktemp("tools")
-    cfg = load_run_config(CONFIG, TINY + [f"data.synthetic_frames={FRAMES}",
-                                          "data.synthetic_overrides=[sensor.width=160, sensor.height=120]",
-                                          f"data.cache_dir={base / 'cache'}"])
-    seq = load_sequence(cfg.data)
-    folder = base / "seq"
-    shutil.copytree(seq.path, folder)
-    return folder
+    return tiny_runs.make_sequence_folder(tmp_path_factory.mktemp("tools"), FRAMES)
 
 
 def _ov(folder: Path, *extra: str) -> list[str]:
-    return TINY + ["data.dataset=tum", "data.root=/", f"data.sequence={folder}", *extra]
+    return tiny_runs.tum_overrides(folder, TINY, *extra)
 
 
 @pytest.fixture(scope="module")
@@ -358,3 +352,31 @@ def test_splat_covariances_are_the_maps_gaussians():
     assert np.allclose(out["opacities"][:, 0], op, atol=1e-6)
     top = gaussians_for_viser(rng.standard_normal((n, 3)), s, q, op, dc, max_count=10)
     assert len(top["centers"]) == 10 and top["opacities"].min() >= np.sort(op)[-10] - 1e-6
+
+
+def test_live_viewer_ate_so_far_is_the_evaluators_se3_ate():
+    """The live page's "ATE so far" goes through the evaluator: a rigidly moved copy of the ground truth scores 0, a
+    known per-pose offset perpendicular to a straight path scores its RMS; unmatched stamps are left out."""
+    from types import SimpleNamespace
+
+    from dgslam.eval.trajectory import Trajectory
+    from dgslam.viz.live import LiveViewer
+
+    n = 40
+    t = np.arange(n) * 0.1
+    P = np.tile(np.eye(4), (n, 1, 1))
+    P[:, 0, 3] = np.linspace(0, 2, n)
+    gt = Trajectory(t, P)
+    host = SimpleNamespace(gt=gt, max_dt=0.02)
+    c, s_ = np.cos(0.7), np.sin(0.7)
+    R = np.array([[c, -s_, 0], [s_, c, 0], [0, 0, 1]])
+    moved = P[:, :3, 3] @ R.T + [0.3, -1.0, 2.0]
+    assert LiveViewer._ate_so_far(host, t, moved) == pytest.approx(0.0, abs=1e-9)
+    # +-1 cm along z in the pattern + - - +: zero mean and uncorrelated with the path, so the best alignment leaves
+    # it in place and the RMSE is exactly 1 cm
+    off = P[:, :3, 3].copy()
+    off[:, 2] += 0.01 * np.resize([1, -1, -1, 1], n)
+    assert LiveViewer._ate_so_far(host, t, off) == pytest.approx(0.01, rel=1e-6)
+    # stamps 0.05 s away from every ground-truth pose match nothing: no score yet
+    assert LiveViewer._ate_so_far(host, t + 0.05, moved) is None
+    assert LiveViewer._ate_so_far(SimpleNamespace(gt=None, max_dt=0.02), t, moved) is None

@@ -42,38 +42,36 @@ def _common(p: argparse.ArgumentParser, defaults: EvalConfig) -> None:
     p.add_argument("--plot", type=Path, default=None, metavar="DIR", help="write PNG plots into DIR")
 
 
-def cmd_ate(args) -> int:
-    gt = read_trajectory(args.gt, nonfinite="keep")
-    est = read_trajectory(args.est, nonfinite="keep")
-    r = ate(gt, est, align=args.align, max_dt=args.max_dt)
+def _trajectories(args):
+    return read_trajectory(args.gt, nonfinite="keep"), read_trajectory(args.est, nonfinite="keep")
+
+
+def _report(r, args, plot) -> int:
+    """Print ``r``'s table, write its JSON (with the input paths) and its plots (``plot(r, dir)``) where asked."""
     print(r.table())
     out = r.to_json()
     out.update(gt=str(args.gt), est=str(args.est))
     if args.json:
         write_json_atomic(args.json, out)
     if args.plot:
-        for p in plot_ate(r, args.plot):
+        for p in plot(r, args.plot):
             print(f"wrote {p}")
     return 0
 
 
+def cmd_ate(args) -> int:
+    gt, est = _trajectories(args)
+    return _report(ate(gt, est, align=args.align, max_dt=args.max_dt), args, plot_ate)
+
+
 def cmd_rpe(args) -> int:
-    gt = read_trajectory(args.gt, nonfinite="keep")
-    est = read_trajectory(args.est, nonfinite="keep")
+    gt, est = _trajectories(args)
     if args.delta_s is not None:
         delta, unit = args.delta_s, "seconds"
     else:
         delta, unit = args.delta, "frames"
     r = rpe(gt, est, delta=delta, delta_unit=unit, all_pairs=args.all_pairs, align=args.align, max_dt=args.max_dt)
-    print(r.table())
-    out = r.to_json()
-    out.update(gt=str(args.gt), est=str(args.est))
-    if args.json:
-        write_json_atomic(args.json, out)
-    if args.plot:
-        for p in plot_rpe(r, args.plot):
-            print(f"wrote {p}")
-    return 0
+    return _report(r, args, plot_rpe)
 
 
 def cmd_recon(args) -> int:

@@ -205,10 +205,8 @@ def start_viewer(port: int, seq, slam: DGSLAM):
     if seq.ground_truth is not None:
         from dgslam.eval.trajectory import Trajectory
 
-        g = Trajectory.from_ground_truth(seq.ground_truth)
-        ok = np.isfinite(g.poses).all(axis=(1, 2))
-        gt = (np.asarray(g.timestamps)[ok], np.asarray(g.poses)[ok, :3, 3])
-    live = LiveViewer(port=port, gt=gt, intr=slam.intr, title=f"dgslam: {Path(str(seq.path)).name}")
+        gt = Trajectory.from_ground_truth(seq.ground_truth)
+    live = LiveViewer(port=port, gt=gt, intr=slam.intr, max_dt=slam.cfg.eval.max_dt, title=f"dgslam: {Path(str(seq.path)).name}")
     log.info("viewer: %s", live.url)
     return live
 

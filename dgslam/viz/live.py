@@ -28,20 +28,23 @@ log = logging.getLogger("dgslam.viz")
 class LiveViewer:
     """The live page of one run (``port``: the HTTP port on ``host``).
 
-    ``gt``: ``(timestamps [n], positions [n, 3])`` of the ground truth or None; ``intr``: the run's camera
-    intrinsics (frustum shape).
+    ``gt``: the ground truth (:class:`dgslam.eval.trajectory.Trajectory`, display and the "ATE so far" score
+    only) or None; ``intr``: the run's camera intrinsics (frustum shape); ``max_dt``: seconds, the score's
+    timestamp association tolerance (``eval.max_dt``).
     """
 
-    def __init__(self, port: int = 8080, host: str = "127.0.0.1", gt: Optional[tuple] = None, intr=None,
+    def __init__(self, port: int = 8080, host: str = "127.0.0.1", gt=None, intr=None, max_dt: float = 0.02,
                  interval_s: float = 1.0, map_interval_s: float = 3.0, max_splats: int = 200_000,
                  title: str = "dgslam: live run"):
         self.viewer = MapViewer(port=port, host=host, title=title)
         if intr is not None:
             self.viewer.set_camera_model(2 * np.arctan(intr.height / (2 * intr.fy)), intr.width / intr.height)
         self.interval_s, self.map_interval_s, self.max_splats = interval_s, map_interval_s, max_splats
-        self.gt = gt
-        if gt is not None and len(gt[1]) >= 2:
-            self.viewer.set_trajectory(gt[1], "ground_truth", color=(120, 120, 120))
+        self.gt, self.max_dt = gt, max_dt
+        if gt is not None:
+            gt_pos = gt.positions[np.isfinite(gt.poses).all(axis=(1, 2))]
+            if len(gt_pos) >= 2:
+                self.viewer.set_trajectory(gt_pos, "ground_truth", color=(120, 120, 120))
         self._q: "queue.Queue[Optional[tuple]]" = queue.Queue()
         self._last = 0.0
         self._last_map = 0.0
@@ -151,16 +154,16 @@ class LiveViewer:
             self.updates += 1
 
     def _ate_so_far(self, t: np.ndarray, pos: np.ndarray) -> Optional[float]:
+        """RMSE (m) of the positions so far against the ground truth: the evaluator's SE(3)-aligned ATE."""
         if self.gt is None or len(t) < 3:
             return None
-        from dgslam.eval.align import umeyama
+        from dgslam.eval.ate import ate
+        from dgslam.eval.trajectory import Trajectory
 
-        gt_t, gt_p = self.gt
-        j = np.clip(np.searchsorted(gt_t, t), 1, len(gt_t) - 1)
-        j = np.where(np.abs(gt_t[j - 1] - t) < np.abs(gt_t[j] - t), j - 1, j)
-        ok = np.abs(gt_t[j] - t) <= 0.02
-        if ok.sum() < 3:
+        poses = np.tile(np.eye(4), (len(t), 1, 1))
+        poses[:, :3, 3] = pos
+        try:
+            r = ate(self.gt, Trajectory(np.asarray(t, np.float64), poses), "se3", self.max_dt)
+        except ValueError:  # nothing matched yet
             return None
-        R, tr, _ = umeyama(pos[ok], gt_p[j[ok]], with_scale=False)
-        err = np.linalg.norm(pos[ok] @ R.T + tr - gt_p[j[ok]], axis=1)
-        return float(np.sqrt(np.mean(err ** 2)))
+        return float(r.stats["rmse"]) if r.stats["n"] >= 3 else None
