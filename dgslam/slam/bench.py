@@ -81,15 +81,17 @@ def bench_task(variant: str, sequence: str, config: Path, overrides: list[str], 
 
 
 def run_one(variant: str, sequence: str, config: Path, overrides: list[str], out_dir: Path, timeout: float,
-            threads: Optional[int] = None) -> dict:
+            threads: Optional[int] = None, reuse: bool = False) -> dict:
     """One run of ``dgslam run`` in a subprocess -> a benchmark row (dgslam/sweep/runner.py; always run, never
-    skipped as finished: a benchmark measures).
+    skipped as finished: a benchmark measures, unless ``reuse``).
 
-    ``threads``: OMP/MKL threads of the run (its environment; None = inherited).
+    ``threads``: OMP/MKL threads of the run (its environment; None = inherited). ``reuse``: take the row of a
+    finished run of the same task in its folder where there is one (scores computed from run folders only).
     """
-    from dgslam.sweep.runner import run_task
+    from dgslam.sweep.runner import finished_row, run_task
 
-    return run_task(bench_task(variant, sequence, config, overrides, out_dir, timeout, threads))
+    task = bench_task(variant, sequence, config, overrides, out_dir, timeout, threads)
+    return (finished_row(task) if reuse else None) or run_task(task)
 
 
 def fmt(v, spec):
