@@ -5,7 +5,9 @@ Ground truth: each 1/8-grid cell's centre back-projected with its block's sensor
 by the ground-truth relative pose (dgslam.frontend.flow_eval). Variants of the classical operator
 (and the DROID network with --weights) run side by side on the same frame pairs; the table gives
 end-point errors in working-resolution pixels, coverage (weight > 0.5) and time per pair, with the
-ratio of each variant's median EPE to the first row's.
+ratio of each variant's median EPE to the first row's. A synthetic folder (with ``dynamic_mask/``) can be given
+as ``--tum``: cells on moving objects are then left out of the EPE and scored by their confidence (``w.dyn``: mean
+weight, ``tr.dyn``: fraction trusted; ``w.stat``: mean weight of the static cells).
 
 Example::
 
@@ -61,7 +63,10 @@ def main() -> int:
     ap.add_argument("--init", choices=["zero", "gt", "both"], default="both", help="induced coords the operator starts from")
     ap.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated subset of: {', '.join(VARIANTS)}")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="frontend.classical override for every variant")
-    ap.add_argument("--weights", default=None, help="also run the DROID network from this droid.pth")
+    ap.add_argument("--weights", default=None, help="also run the DROID network from this droid.pth (or a checkpoint "
+                    "of scripts/train_update.py)")
+    ap.add_argument("--net-steps", type=int, default=1, help="update calls per pair for the network, each from the "
+                    "previous targets (its recurrent iterations; default 1)")
     ap.add_argument("--device", default="cpu", help="torch device (cpu|cuda|auto)")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     ap.add_argument("--json", type=Path, default=None, help="write the rows as JSON here (atomically)")
@@ -80,6 +85,11 @@ def main() -> int:
     for k in tqdm(sorted({k for p in pairs for k in p}), desc="reading frames"):
         frames[k] = seq[k]
     intr = seq.intrinsics
+    dynamic = None
+    if (args.tum / "dynamic_mask").is_dir():  # a synthetic folder: moving objects scored by their confidence
+        from dgslam.masks.evaluate import gt_dynamic_of_frame
+
+        dynamic = {k: gt_dynamic_of_frame(seq, f.name) for k, f in frames.items()}
 
     base = FrontendConfig()
     for kv in args.set:
@@ -95,19 +105,20 @@ def main() -> int:
     if args.weights:
         cfg = copy.deepcopy(base)
         cfg.weights = args.weights
-        runs.append(("droid network (1 step)", cfg))
+        runs.append((f"network ({args.net_steps} step{'s' if args.net_steps > 1 else ''})", cfg))
 
     inits = ["zero", "gt"] if args.init == "both" else [args.init]
     rows = []
     for init in inits:
         for name, cfg in tqdm(runs, desc=f"init={init}"):
             op = make_update_operator(cfg, device)
-            acc = evaluate_pairs(op, frames, gt.poses, intr, pairs, init)
+            steps = args.net_steps if cfg.weights else 1
+            acc = evaluate_pairs(op, frames, gt.poses, intr, pairs, init, dynamic=dynamic, steps=steps)
             rows.append({"variant": name, "init": init, **asdict(acc)})
 
     print(f"\n{args.tum.name} at {args.resize[0]}x{args.resize[1]}, gaps {gaps}, {len(pairs)} pairs (both directions), "
           f"undistort={not args.no_undistort}; EPE in working-res px")  # fmt: skip
-    hdr = f"{'init':5s} {'variant':24s} {'cells':>6s} {'cover':>6s} {'EPE med':>8s} {'mean':>7s} {'p90':>7s} {'>3px':>6s} {'untr.med':>8s} {'w-mean':>7s} {'init med':>8s} {'ph.flow':>7s} {'ph.GT':>6s} {'s/pair':>7s} {'ratio':>6s}"
+    hdr = f"{'init':5s} {'variant':24s} {'cells':>6s} {'cover':>6s} {'EPE med':>8s} {'mean':>7s} {'p90':>7s} {'>3px':>6s} {'untr.med':>8s} {'w-mean':>7s} {'init med':>8s} {'ph.flow':>7s} {'ph.GT':>6s} {'s/pair':>7s} {'ratio':>6s} {'w.stat':>6s} {'w.dyn':>6s} {'tr.dyn':>6s}"
     print(hdr)
     for init in inits:
         sub = [r for r in rows if r["init"] == init]
@@ -116,7 +127,8 @@ def main() -> int:
             print(
                 f"{init:5s} {r['variant']:24s} {r['cells']:6d} {r['coverage']:6.2f} {r['epe_median']:8.3f} {r['epe_mean']:7.3f} "
                 f"{r['epe_p90']:7.3f} {r['outliers']:6.3f} {r['epe_untrusted_median']:8.3f} {r['epe_weighted']:7.3f} "
-                f"{r['init_epe_median']:8.3f} {r['photo_flow']:7.2f} {r['photo_gt']:6.2f} {r['seconds_per_pair']:7.3f} {r['epe_median'] / ref:6.2f}"
+                f"{r['init_epe_median']:8.3f} {r['photo_flow']:7.2f} {r['photo_gt']:6.2f} {r['seconds_per_pair']:7.3f} {r['epe_median'] / ref:6.2f} "
+                f"{r['weight_static']:6.3f} {r['weight_dynamic']:6.3f} {r['trusted_dynamic']:6.3f}"
             )
     if args.json:
         write_json_atomic(args.json, rows)

@@ -61,6 +61,7 @@ def map_view_scores(map_ply: str | os.PathLike, est: Trajectory, seq, frames: Se
     """
     from dgslam.gaussians.map import GaussianMap
     from dgslam.mapping.keyframe import downscale_images, downscale_intrinsics
+    from dgslam.masks.evaluate import gt_dynamic_of_frame
     from dgslam.render.config import RenderConfig
     from dgslam.render.render import render_from_config
 
@@ -79,7 +80,7 @@ def map_view_scores(map_ply: str | os.PathLike, est: Trajectory, seq, frames: Se
             continue
         frame = seq[i]
         h, w = frame.rgb.shape[:2]
-        static = ~_gt_dynamic(seq, frame.name) if has_masks else np.ones((h, w), bool)
+        static = ~gt_dynamic_of_frame(seq, frame.name) if has_masks else np.ones((h, w), bool)
         rgb, _, stat = downscale_images(torch.from_numpy(frame.rgb).permute(2, 0, 1), torch.from_numpy(frame.depth),
                                         torch.from_numpy(static), downscale)
         intr = downscale_intrinsics(frame.intrinsics, downscale)
@@ -106,16 +107,3 @@ def _fit_gain_offset(ren: torch.Tensor, tgt: torch.Tensor, static: np.ndarray) -
     g = float(((x - x.mean()) * (y - y.mean())).mean() / x.var(unbiased=False))
     return g, float(y.mean() - g * x.mean())
 
-
-def _gt_dynamic(seq, name: str) -> np.ndarray:
-    """The ground-truth dynamic mask of frame ``name`` taken through the sequence's own undistortion, resize and crop
-    (nearest neighbour) -> ``[H, W]`` bool at the frame's size."""
-    import dataclasses
-
-    from dgslam.masks.evaluate import read_gt_dynamic
-
-    native = seq.geometry.camera.intrinsics
-    m = read_gt_dynamic(seq.path, name, (native.height, native.width)).astype(np.float32)
-    geo = dataclasses.replace(seq.geometry, depth_trunc=0.0)
-    _, out = geo.apply(np.zeros((*m.shape, 3), np.float32), m)
-    return out > 0.5

@@ -7,6 +7,11 @@ whose block has too little depth or a depth spread (occlusion edge) are left out
 asked for the pair with induced coords from either the identity motion (``init="zero"``, what a
 new frame sees without a motion model) or the ground truth (``init="gt"``, what it sees after BA
 converged). Errors are end-point errors in working-resolution pixels.
+
+With ground-truth dynamic masks (the synthetic benchmark's ``dynamic_mask/``), a cell whose 8 x 8 block of frame i
+has any moving-object pixel is a dynamic cell: its true correspondence is not the camera's, so it is left out of the
+EPE statistics and scored by the confidence the operator gives it instead (``weight_dynamic``, ``trusted_dynamic``:
+what the front end's BA would take from moving objects).
 """
 from __future__ import annotations
 
@@ -106,6 +111,10 @@ class FlowAccuracy:
     photo_flow: float  # mean zero-mean 8x8 patch residual (grey levels, 0..255) at the operator's trusted targets
     photo_gt: float  # the same at the ground-truth correspondences of those cells (lower = the better correspondence)
     seconds_per_pair: float  # wall time per pair (both directions), excluding add_frame
+    weight_static: float = float("nan")  # mean confidence (min over both axes) of the static cells scored above
+    dynamic_cells: int = 0  # cells on moving objects (with ``dynamic`` masks; left out of everything above)
+    weight_dynamic: float = float("nan")  # mean confidence of the dynamic cells (nan without masks or such cells)
+    trusted_dynamic: float = float("nan")  # fraction of the dynamic cells with weight > 0.5
 
 
 def evaluate_pairs(
@@ -116,24 +125,33 @@ def evaluate_pairs(
     pairs: list[tuple[int, int]],
     init: Literal["zero", "gt"],
     on_pair: Optional[Callable[[int, int], None]] = None,
+    dynamic: Optional[dict] = None,
+    steps: int = 1,
 ) -> FlowAccuracy:
     """Run ``op`` (an UpdateOperator) on ``pairs`` of ``frames`` (dgslam Frame records) and score it.
 
     poses_c2w [N, 4, 4] ground truth of the frames (evaluation only); intr their intrinsics.
     Each pair is asked as the two edges (i->j, j->i) of one update call on a fresh cache.
     ``on_pair(done, total)``, if given, is called after each pair (for a progress bar).
+    ``dynamic``: frame index -> ``[H, W]`` bool ground-truth mask of moving objects (module docstring), or None.
+    ``steps``: update calls per pair, each from the previous call's targets (a recurrent operator's iterations, as
+    the front end's rounds give it, without the BA in between); 1 = one call from the induced coords.
     """
-    errs, wts, trusted, init_errs, ph_flow, ph_gt = [], [], [], [], [], []
+    errs, wts, trusted, init_errs, ph_flow, ph_gt, dyn_w = [], [], [], [], [], [], []
     seconds = 0.0
     for done, (i, j) in enumerate(pairs, 1):
         for k in (i, j):
             fr = frames[k]
             op.add_frame(k, torch.from_numpy(fr.rgb).permute(2, 0, 1).float(), torch.from_numpy(fr.depth).float())
         Ti, Tj = torch.from_numpy(poses_c2w[i]), torch.from_numpy(poses_c2w[j])
-        gts, oks, inits, valids = [], [], [], []
+        gts, oks, inits, valids, dyns = [], [], [], [], []
         for a, b, Ta, Tb in ((i, j, Ti, Tj), (j, i, Tj, Ti)):
             c, ok = cell_ground_truth(torch.from_numpy(frames[a].depth), intr, torch.linalg.inv(Tb) @ Ta)
             h, w = c.shape[:2]
+            if dynamic is not None:
+                moving = _dynamic_cells(dynamic[a], h, w)
+                dyns.append(ok & moving)
+                ok = ok & ~moving
             ky, kx = torch.meshgrid(torch.arange(h, dtype=torch.float32), torch.arange(w, dtype=torch.float32), indexing="ij")
             grid = torch.stack([kx, ky], -1)
             inside = (c[..., 0] > -0.5) & (c[..., 0] < w - 0.5) & (c[..., 1] > -0.5) & (c[..., 1] < h - 0.5)
@@ -145,6 +163,8 @@ def evaluate_pairs(
         valid = torch.stack(valids)
         t0 = time.perf_counter()
         rev = op.update(torch.tensor([i, j]), torch.tensor([j, i]), coords, valid)
+        for _ in range(steps - 1):
+            rev = op.update(torch.tensor([i, j]), torch.tensor([j, i]), rev.target, torch.ones_like(valid))
         seconds += time.perf_counter() - t0
         grays = {k: torch.from_numpy(frames[k].rgb).float() @ torch.tensor([0.299, 0.587, 0.114]) * 255.0 for k in (i, j)}
         for e, (a, b) in enumerate(((i, j), (j, i))):
@@ -158,6 +178,8 @@ def evaluate_pairs(
             wts.append(wgt)
             trusted.append(wgt > 0.5)
             init_errs.append(8.0 * (coords[e] - gts[e]).norm(dim=-1)[ok])
+            if dyns:
+                dyn_w.append(rev.weight[e].min(-1).values[dyns[e]])
         for k in (i, j):
             op.remove_frame(k)
         if on_pair is not None:
@@ -167,6 +189,7 @@ def evaluate_pairs(
     tr = torch.cat(trusted)
     et, eu = err[tr], err[~tr]
     nan = float("nan")
+    dw = torch.cat(dyn_w) if dyn_w else torch.zeros(0)
     return FlowAccuracy(
         pairs=len(pairs),
         cells=int(err.numel()),
@@ -181,4 +204,14 @@ def evaluate_pairs(
         photo_flow=float(torch.cat(ph_flow).mean()) if et.numel() else nan,
         photo_gt=float(torch.cat(ph_gt).mean()) if et.numel() else nan,
         seconds_per_pair=seconds / max(1, len(pairs)),
+        weight_static=float(wgt.mean()) if wgt.numel() else nan,
+        dynamic_cells=int(dw.numel()),
+        weight_dynamic=float(dw.mean()) if dw.numel() else nan,
+        trusted_dynamic=float((dw > 0.5).float().mean()) if dw.numel() else nan,
     )
+
+
+def _dynamic_cells(mask: np.ndarray, h: int, w: int) -> Tensor:
+    """``[H, W]`` bool moving-object mask -> ``[h, w]`` bool: the cell's 8 x 8 block has any such pixel."""
+    m = torch.as_tensor(np.asarray(mask, bool))[: h * 8, : w * 8]
+    return m.reshape(h, 8, w, 8).any(3).any(1)

@@ -94,6 +94,18 @@ def read_gt_dynamic(seq_dir: Path, name: str, shape: tuple[int, int]) -> np.ndar
     return m
 
 
+def gt_dynamic_of_frame(seq, name: str) -> np.ndarray:
+    """The ground-truth dynamic mask of frame ``name`` of ``seq`` (a :class:`dgslam.data.sequence.Sequence` whose folder
+    has ``dynamic_mask/``) taken through the sequence's own undistortion, resize and crop (nearest neighbour), so it
+    lies on the frame as loaded -> ``[H, W]`` bool."""
+    import dataclasses
+
+    native = seq.geometry.camera.intrinsics
+    m = read_gt_dynamic(seq.path, name, (native.height, native.width)).astype(np.float32)
+    _, out = dataclasses.replace(seq.geometry, depth_trunc=0.0).apply(np.zeros((*m.shape, 3), np.float32), m)
+    return out > 0.5
+
+
 def evaluate_sequence(
     seq,
     poses_c2w: np.ndarray,
