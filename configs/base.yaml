@@ -93,6 +93,7 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
   max_age: 25  # updates; older active edges become inactive (frozen target/weight, still in BA)
   use_inactive: true  # inactive edges within the window still enter the BA
   inactive_margin: 3  # keyframes: inactive edges enter the BA (and are kept) only while both their frames are among the last frontend_window + this keyframes (DROID: 3); older ones are dropped, so the BA and the edge store stay bounded over a long run
+  max_inactive: 96  # most inactive edges kept for the BA (the newest retired; the oldest are dropped first): bounds the window BA's size when the camera keeps revisiting the window's view (crowd, 3,000 frames: 334 inactive edges, 1.3 s per BA call, before it); -1 = no bound (DROID)
   iters1: 2  # update+BA rounds for a new keyframe before the redundancy check (DROID: 4; the classical flow is cached per pair, so fewer suffice)
   iters2: 1  # further rounds when the keyframe is kept (DROID: 2)
   ba_iters: 2  # Gauss-Newton steps per update round

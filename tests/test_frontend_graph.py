@@ -70,3 +70,22 @@ def test_masks_and_depths_on_the_grid():
     prior, init = depth_to_cell_disparity(d, 0.5, 0.1, 0.1)
     assert prior[0, 0] == 0.5 and prior[0, 1] == 0 and init[0, 1] == 0
     assert prior[1, 2] == 0 and abs(float(init[1, 2]) - 0.375) < 1e-6
+
+
+def test_inactive_store_keeps_the_newest_retired_up_to_max_inactive():
+    """max_inactive bounds the inactive store: after three retirements of two edges each with a bound of 3, the three
+    newest retired remain (their frozen targets with them); a re-retired pair moves to the newest end."""
+    g = FactorGraph(max_factors=2, max_age=100, device=torch.device("cpu"), max_inactive=3)
+    drop = lambda i, j: None  # noqa: E731
+    for n, pairs in enumerate([[(0, 1), (1, 0)], [(1, 2), (2, 1)], [(2, 3), (3, 2)], [(3, 4), (4, 3)]]):
+        g.add(pairs, drop, remove_old=True)
+        g.last = EdgeData(g.ii.clone(), g.jj.clone(), torch.full((2, 1, 1, 2), float(n)), torch.ones(2, 1, 1, 2))
+    # retired in order: (0,1),(1,0) [t=0], (1,2),(2,1) [t=1], (2,3),(3,2) [t=2]; the bound keeps the last three
+    assert list(zip(g.ii_inac.tolist(), g.jj_inac.tolist())) == [(2, 1), (2, 3), (3, 2)]
+    assert g.target_inac[:, 0, 0, 0].tolist() == [1.0, 2.0, 2.0]
+    unbounded = FactorGraph(max_factors=2, max_age=100, device=torch.device("cpu"))
+    for n, pairs in enumerate([[(0, 1), (1, 0)], [(1, 2), (2, 1)], [(2, 3), (3, 2)], [(3, 4), (4, 3)]]):
+        unbounded.add(pairs, drop, remove_old=True)
+        unbounded.last = EdgeData(unbounded.ii.clone(), unbounded.jj.clone(), torch.full((2, 1, 1, 2), float(n)),
+                                  torch.ones(2, 1, 1, 2))
+    assert unbounded.ii_inac.numel() == 6

@@ -45,6 +45,7 @@ class FrontendConfig:
     max_age: int = 25  # updates; older active edges become inactive (frozen target/weight, still in BA)
     use_inactive: bool = True  # inactive edges within the window still enter the BA
     inactive_margin: int = 3  # keyframes: inactive edges enter the BA (and are kept) only while both their frames are among the last frontend_window + this keyframes (DROID: 3); older ones are dropped, so the BA and the edge store stay bounded over a long run
+    max_inactive: int = 96  # most inactive edges kept for the BA (the newest retired; the oldest are dropped first): bounds the window BA's size when the camera keeps revisiting the window's view (crowd, 3,000 frames: 334 inactive edges, 1.3 s per BA call, before it); -1 = no bound (DROID)
     iters1: int = 2  # update+BA rounds for a new keyframe before the redundancy check (DROID: 4; the classical flow is cached per pair, so fewer suffice)
     iters2: int = 1  # further rounds when the keyframe is kept (DROID: 2)
     # --- dense bundle adjustment (dgslam.frontend.ba)

@@ -109,9 +109,10 @@ class EdgeData:
 class FactorGraph:
     """Active edges (with ages) and inactive edges (frozen target/weight) between keyframes."""
 
-    def __init__(self, max_factors: int, max_age: int, device: torch.device):
+    def __init__(self, max_factors: int, max_age: int, device: torch.device, max_inactive: int = -1):
         self.max_factors = max_factors
         self.max_age = max_age
+        self.max_inactive = max_inactive  # most inactive edges kept (the newest retired); -1 = no bound
         self.device = device
         self.ii = torch.zeros(0, dtype=torch.long, device=device)
         self.jj = torch.zeros(0, dtype=torch.long, device=device)
@@ -172,6 +173,11 @@ class FactorGraph:
                 self.jj_inac = torch.cat([self.jj_inac, jj[has]])
                 self.target_inac = t if self.target_inac is None else torch.cat([self.target_inac, t])
                 self.weight_inac = w if self.weight_inac is None else torch.cat([self.weight_inac, w])
+                extra = self.ii_inac.numel() - self.max_inactive
+                if self.max_inactive >= 0 and extra > 0:  # the oldest retired go first
+                    keep = torch.ones(self.ii_inac.numel(), dtype=torch.bool, device=self.device)
+                    keep[:extra] = False
+                    self._keep_inactive(keep)
         on_drop(ii, jj)
         self._keep(~mask)
 

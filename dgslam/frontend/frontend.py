@@ -104,7 +104,7 @@ class Frontend:
             min_disp=cfg.min_disp,
         )
         self.filter = MotionFilter(cfg.filter_thresh)
-        self.graph = FactorGraph(cfg.max_factors, cfg.max_age, self.device)
+        self.graph = FactorGraph(cfg.max_factors, cfg.max_age, self.device, cfg.max_inactive)
         self.kf: dict[int, _Keyframe] = {}
         self.kf_order: list[int] = []  # keyframes in the store, oldest first
         self.kf_in_op: set[int] = set()
