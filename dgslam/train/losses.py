@@ -107,10 +107,12 @@ def training_loss(un: Unrolled, tg: Targets, cfg: LossConfig) -> tuple[Tensor, d
         total = total + g * (cfg.flow * fl + cfg.residual * rs + cfg.pose * po + cfg.weight * wl + cfg.confidence * cf)
         for name, v in (("flow", fl), ("residual", rs), ("pose", po), ("weight", wl), ("confidence", cf)):
             parts[name] += g * float(v.detach())
-    te, re = pose_errors(un.poses[-1], un.ii, un.jj, tg.rel)
-    wl_last = un.weights[-1].mean(-1)
+    with torch.no_grad():  # the logged summaries
+        te, re = pose_errors(un.poses[-1], un.ii, un.jj, tg.rel)
+        wl_last = un.weights[-1].mean(-1)
+        epe = _mean((un.targets[-1].double() - tg.coords.double()).norm(dim=-1), valid)
     parts.update(
-        loss=float(total.detach()), epe=float(_mean((un.targets[-1].double() - tg.coords.double()).norm(dim=-1), valid)),
+        loss=float(total.detach()), epe=float(epe),
         trans_err_m=float(te.mean()), rot_err_deg=float(re.mean()) * 57.29577951308232,
         weight_static=float(_mean(wl_last, valid)),
         weight_dynamic=float(_mean(wl_last, tg.dynamic)) if tg.dynamic.any() else float("nan"),
