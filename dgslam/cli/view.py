@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -104,12 +106,18 @@ def main(argv=None) -> int:
         return 130
     print(f"viewer: {view.url}  ({args.run_dir}; Ctrl-C to stop)", flush=True)
     end = time.monotonic() + args.seconds if args.seconds >= 0 else float("inf")
+    # an explicit handler, as `dgslam run` has: Python's default Ctrl-C handling is not installed in a process started
+    # with SIGINT ignored (a background job of a non-interactive shell, some service managers)
+    stop = threading.Event()
+    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        while time.monotonic() < end:
-            time.sleep(0.5)
+        while time.monotonic() < end and not stop.is_set():
+            stop.wait(0.5)
     except KeyboardInterrupt:
         pass
     finally:
+        for s, h in old.items():
+            signal.signal(s, h)
         view.close()
     return 0
 
