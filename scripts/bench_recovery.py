@@ -75,14 +75,14 @@ def ate_on_frames(clean_dir: Path, fault_dir: Path, cfg_path: Path, overrides: l
     return ate(gt, sub, align=cfg.eval.align, max_dt=cfg.eval.max_dt).stats["rmse"]
 
 
-def fault_frames(fault: str) -> set[int]:
-    """``data.faults=[kind:a-b, ...]`` -> the sequence indices the faults touch (``a..b`` inclusive)."""
-    spec = fault.split("=", 1)[1].strip("[]")
-    out: set[int] = set()
-    for item in filter(None, (x.strip() for x in spec.split(","))):
-        a, _, b = item.split(":", 1)[1].partition("-")
-        out.update(range(int(a), int(b or a) + 1))
-    return out
+def fault_frames(fault: str, n: int) -> set[int]:
+    """``data.faults=[kind:a-b, ...]`` -> the sequence indices ``< n`` the faults touch (dgslam.data.faults)."""
+    import yaml
+
+    from dgslam.data.faults import parse_fault
+
+    faults = [parse_fault(f) for f in yaml.safe_load(fault.split("=", 1)[1])]
+    return {i for i in range(n) if any(f.covers(i) for f in faults)}
 
 
 def view_scores(rows: list[dict], cfg_path: Path, overrides: list[str], fault: str, stride: int) -> None:
@@ -94,7 +94,7 @@ def view_scores(rows: list[dict], cfg_path: Path, overrides: list[str], fault: s
 
     cfg = load_run_config(cfg_path, overrides)
     seq = load_sequence(cfg.data)
-    skip = fault_frames(fault)
+    skip = fault_frames(fault, len(seq))
     outs = {rows[0]["clean_out"], *(r["out"] for r in rows)}
     trajs = {o: read_trajectory(Path(o) / "traj_est.txt", nonfinite="drop") for o in outs
              if (Path(o) / "traj_est.txt").is_file()}

@@ -16,17 +16,9 @@ from dgslam.slam.run import load_run_config, run_from_config
 from dgslam.slam.worker import MappingWorker, MappingWorkerError
 from dgslam.utils.threads import thread_plan
 
-SHORT = [
-    "data.synthetic_frames=24",
-    "data.resize=null",
-    "data.synthetic_overrides=[sensor.width=160, sensor.height=120]",
-    "mapping.iters=6",
-    "mapping.min_iters=2",
-    "mapping.first_iters=20",
-    "frontend.filter_thresh=4.0",  # working-res pixels: at 160x120 the default admits too few keyframes
-    "output.save_every=4",
-    "output.mesh=false",
-]
+import tiny_runs
+
+SHORT = [*tiny_runs.TINY, "data.synthetic_frames=24", "data.synthetic_overrides=[sensor.width=160, sensor.height=120]"]
 
 
 def _cfg(base: Path, name: str, *extra: str):
