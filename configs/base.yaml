@@ -214,6 +214,8 @@ mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   prune_opacity: 0.005  # tau_alpha of paper eq. 12
   prune_max_scale: 0.4  # tau_s1 of paper eq. 12, metres
   prune_axis_ratio: 36.0  # tau_s2 of paper eq. 12
+  prune_faded_opacity: 0.05  # faded Gaussians: seen from the current keyframe, at least prune_faded_age keyframes old and opacity still below this -> removed (not in the paper: noisy depth adds near-transparent fuzz off the surfaces in every view, and a long run's map grew without end, BENCHMARKS.md "Long runs"); 0 = off (the paper's rules only)
+  prune_faded_age: 3  # keyframes a Gaussian is mapped before prune_faded_opacity applies to it (new ones start at init_opacity)
   recheck_delay: 2  # Gaussians added at keyframe k are rechecked at keyframe k + recheck_delay
   recheck_window: 4  # the recheck projects them into this many most recent keyframes
   recheck_min_observations: 2  # fewer consistent observations than this -> removed

@@ -125,6 +125,18 @@ def test_knn_scales_on_a_grid():
 
 
 # ----------------------------------------------------------------------------- pruning
+def test_prune_faded_removes_exactly_the_old_transparent_seen_ones():
+    rng = np.random.default_rng(5)
+    n = 400
+    op = torch.tensor(rng.uniform(0.0, 0.2, n))
+    birth = torch.tensor(rng.integers(0, 10, n))
+    seen = torch.tensor(rng.random(n) < 0.6)
+    got = pruning.prune_faded(op, birth, seen, 9, 0.05, 3)
+    want = [bool(seen[i]) and float(op[i]) < 0.05 and int(birth[i]) <= 6 for i in range(n)]
+    assert got.tolist() == want and 0 < sum(want) < n
+    assert not pruning.prune_faded(op, birth, seen, 9, 0.0, 3).any()  # 0 = off
+
+
 def test_prune_by_rules_removes_exactly_the_rule_breakers():
     rng = np.random.default_rng(4)
     n = 500

@@ -54,6 +54,7 @@ class MappingStats:
     dropped_by_radius: int = 0
     dropped_by_cap: int = 0
     pruned_rules: int = 0
+    pruned_faded: int = 0
     pruned_recheck: int = 0
     novelty: float = 1.0  # fraction of the keyframe's static pixels the map did not cover before (adding.novelty)
     iters: int = 0  # optimisation iterations run
@@ -196,6 +197,10 @@ class Mapper:
                     cfg.prune_axis_ratio,
                 )
             stats.pruned_rules = self._remove(bad)
+            if cfg.prune_faded_opacity > 0:
+                faded = pruning.prune_faded(self.gmap.opacities.detach(), self.birth, seen[~bad], counter,
+                                            cfg.prune_faded_opacity, cfg.prune_faded_age)
+                stats.pruned_faded = self._remove(faded)
             stats.pruned_recheck = self._recheck(counter)
         stats.num_gaussians = len(self.gmap)
         log.debug("keyframe %d mapped: %s", kf.frame_index, stats)

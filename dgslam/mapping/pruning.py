@@ -3,6 +3,12 @@
 Stage 1 (:func:`prune_by_rules`): among Gaussians seen from the current view, delete those with opacity below
 ``tau_alpha``, largest scale above ``tau_s1`` (metres) or axis ratio max/min above ``tau_s2``.
 
+Faded Gaussians (:func:`prune_faded`, not in the paper): among Gaussians seen from the current view and at least
+``age`` keyframes old, delete those whose opacity stayed below ``faded_opacity``. Noisy sensor depth puts stage-2
+candidates centimetres off the surface in every view; optimisation fades them (they contradict the surface) but
+rarely below ``tau_alpha``, so on a long run in one room the map filled with near-transparent fuzz (42 % of a
+50k-Gaussian map below opacity 0.05, removing them changed its PSNR by -0.05 dB: BENCHMARKS.md "Long runs").
+
 Stage 2 (:func:`recheck_observations`): newly added Gaussians are projected into the keyframes of a small window;
 an observation is *consistent* when the centre lands inside the image on a static pixel with valid depth and its
 camera depth agrees with the sensor depth there within a tolerance. Occluded observations (sensor depth clearly
@@ -31,6 +37,17 @@ def prune_by_rules(
     smin = scales.min(-1).values.clamp_min(1e-12)
     bad = (opacities < tau_alpha) | (smax > tau_s1) | (smax / smin > tau_s2)
     return bad & seen
+
+
+def prune_faded(opacities: Tensor, birth: Tensor, seen: Tensor, counter: int, faded_opacity: float, age: int) -> Tensor:
+    """``[N] bool`` Gaussians to delete: ``seen & (o < faded_opacity) & (birth <= counter - age)``.
+
+    Args: opacities ``[N]`` in (0, 1); birth ``[N]`` long, the keyframe counter at which each was added; seen ``[N]``
+    bool; counter: the current keyframe's counter. ``faded_opacity <= 0``: nothing is deleted.
+    """
+    if faded_opacity <= 0:
+        return torch.zeros_like(seen, dtype=torch.bool)
+    return seen & (opacities < faded_opacity) & (birth <= counter - age)
 
 
 def count_consistent_observations(

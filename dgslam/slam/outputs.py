@@ -202,7 +202,8 @@ class RunWriter:
             mapping={
                 "added_stage1": sum(m.added_stage1 for m in mp), "added_stage2": sum(m.added_stage2 for m in mp),
                 "dropped_by_radius": sum(m.dropped_by_radius for m in mp), "dropped_by_cap": sum(m.dropped_by_cap for m in mp),
-                "pruned_rules": sum(m.pruned_rules for m in mp), "pruned_recheck": sum(m.pruned_recheck for m in mp),
+                "pruned_rules": sum(m.pruned_rules for m in mp), "pruned_faded": sum(m.pruned_faded for m in mp),
+                "pruned_recheck": sum(m.pruned_recheck for m in mp),
                 "cap_reached": mapper.cap_warned > 0,
                 "skipped": sum(m.skipped for m in mp), "iters": sum(m.iters for m in mp),
                 "novelty": [round(m.novelty, 4) for m in mp],
