@@ -47,6 +47,7 @@ from dgslam.frontend.update import FlowRevision, UpdateOperator, make_update_ope
 from dgslam.geometry import se3
 from dgslam.geometry.camera import Intrinsics
 from dgslam.geometry.projective import frame_distance, reproject
+from dgslam.utils import packed
 
 Tensor = torch.Tensor
 F64 = torch.float64
@@ -177,16 +178,35 @@ class Frontend:
         return result
 
     def __getstate__(self) -> dict:
-        # a checkpoint (dgslam.slam.checkpoint) is taken between frames: the undo copy of the last frame is not needed
+        # a checkpoint (dgslam.slam.checkpoint) is taken between frames: the undo copy of the last frame is not needed;
+        # the per-frame histories go as a few arrays (dgslam.utils.packed: a checkpoint's cost must not grow with the run)
         state = dict(self.__dict__)
         state["_undo"] = None
+        state["pose_now"] = packed.pack_tensor_dict(self.pose_now)
+        state["anchors"] = (np.asarray(list(self.anchors), dtype=np.int64),
+                            np.asarray([a.keyframe for a in self.anchors.values()], dtype=np.int64),
+                            packed.pack_tensors([a.rel_cw for a in self.anchors.values()]))
+        state["frames"] = np.asarray(self.frames, dtype=np.int64)
         return state
+
+    def __setstate__(self, state: dict) -> None:
+        state = dict(state)
+        state["pose_now"] = packed.unpack_tensor_dict(state["pose_now"])
+        if isinstance(state["anchors"], tuple):  # packed (a plain dict: the state of a deep copy)
+            keys, kfs, rels = state["anchors"]
+            state["anchors"] = {int(f): Anchor(int(k), r)
+                                for f, k, r in zip(keys.tolist(), kfs.tolist(), packed.unpack_tensors(rels))}
+        state["frames"] = [int(f) for f in np.asarray(state["frames"], dtype=np.int64).tolist()]
+        self.__dict__.update(state)
 
     def _snapshot(self) -> dict:
         """A deep copy of the mutable state (a DROID network is shared, not copied)."""
         skip = ("cfg", "device", "intr", "gintr", "params", "timings", "_undo", "undoable")
         state = {k: v for k, v in self.__dict__.items() if k not in skip}
-        memo = {}
+        # the per-frame histories only grow, and their tensors are replaced, never changed in place: shallow copies
+        # undo them exactly (a deep copy of every frame's pose at every keyframe made a long run slow down)
+        memo = {id(self.pose_now): dict(self.pose_now), id(self.anchors): dict(self.anchors),
+                id(self.frames): list(self.frames)}
         net = getattr(self.op, "net", None)
         if net is not None:
             memo[id(net)] = net

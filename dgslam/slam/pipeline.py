@@ -56,6 +56,7 @@ from dgslam.slam.config import SLAMConfig
 from dgslam.slam.worker import MappingWorker
 from dgslam.tracking.fine import FineTracker, TrackingResult
 from dgslam.tracking.recovery import Relocaliser, depth_consistency, frame_usable, thumbnail
+from dgslam.utils import packed
 from dgslam.utils.threads import set_torch_threads, thread_plan
 
 Tensor = torch.Tensor
@@ -195,6 +196,10 @@ class DGSLAM:
         main = {k: v for k, v in self.__dict__.items() if k not in self._MAP_SIDE + self._REBUILT}
         main["timing"] = dict(self.timing)
         main["_rng"] = (torch.get_rng_state(), np.random.get_state())
+        # the per-frame histories as a few arrays (dgslam.utils.packed: the cost of a checkpoint must not grow with the run)
+        main["online_poses"] = packed.pack_tensors(self.online_poses)
+        main["position"] = packed.pack_int_dict(self.position)
+        main["timestamps"] = np.asarray(self.timestamps, dtype=np.float64)
         token = store.begin()
         try:
             main_bytes, names = ck.dumps(main, store, token)
@@ -219,6 +224,9 @@ class DGSLAM:
         self.worker.wait()
         main = ck.loads(main_bytes, store, self.device)
         rng_torch, rng_np = main.pop("_rng")
+        main["online_poses"] = packed.unpack_tensors(main["online_poses"])
+        main["position"] = packed.unpack_int_dict(main["position"])
+        main["timestamps"] = [float(t) for t in np.asarray(main["timestamps"], dtype=np.float64).tolist()]
         side = ck.loads(map_bytes, store, self.device)
         self.__dict__.update(main)
         self.__dict__.update(side)
