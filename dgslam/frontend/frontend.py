@@ -192,7 +192,7 @@ class Frontend:
     def __setstate__(self, state: dict) -> None:
         state = dict(state)
         state["pose_now"] = packed.unpack_tensor_dict(state["pose_now"])
-        if isinstance(state["anchors"], tuple):  # packed (a plain dict: the state of a deep copy)
+        if isinstance(state["anchors"], tuple):  # packed (a plain dict: a checkpoint written before the packing)
             keys, kfs, rels = state["anchors"]
             state["anchors"] = {int(f): Anchor(int(k), r)
                                 for f, k, r in zip(keys.tolist(), kfs.tolist(), packed.unpack_tensors(rels))}

@@ -197,10 +197,9 @@ class Mapper:
                     cfg.prune_axis_ratio,
                 )
             stats.pruned_rules = self._remove(bad)
-            if cfg.prune_faded_opacity > 0:
-                faded = pruning.prune_faded(self.gmap.opacities.detach(), self.birth, seen[~bad], counter,
-                                            cfg.prune_faded_opacity, cfg.prune_faded_age)
-                stats.pruned_faded = self._remove(faded)
+            faded = pruning.prune_faded(self.gmap.opacities.detach(), self.birth, seen[~bad], counter,
+                                        cfg.prune_faded_opacity, cfg.prune_faded_age)
+            stats.pruned_faded = self._remove(faded)
             stats.pruned_recheck = self._recheck(counter)
         stats.num_gaussians = len(self.gmap)
         log.debug("keyframe %d mapped: %s", kf.frame_index, stats)

@@ -37,7 +37,8 @@ def pack_tensors(ts: list[Tensor]) -> PackedTensors | list[Tensor]:
 
 
 def unpack_tensors(p: PackedTensors | list[Tensor]) -> list[Tensor]:
-    """Inverse of :func:`pack_tensors` (each row a separate tensor); a plain list is passed through."""
+    """Inverse of :func:`pack_tensors` (each row a separate tensor); a list (not packable, or a checkpoint written
+    before the packing) is passed through."""
     if isinstance(p, list):
         return p
     if p.n == 0:
@@ -58,7 +59,7 @@ def pack_tensor_dict(d: dict[int, Tensor]) -> PackedDict:
 
 
 def unpack_tensor_dict(p: PackedDict | dict) -> dict[int, Tensor]:
-    """Inverse of :func:`pack_tensor_dict`; a plain dict (an unpacked state) is passed through."""
+    """Inverse of :func:`pack_tensor_dict`; a plain dict (a checkpoint written before the packing) is passed through."""
     if isinstance(p, dict):
         return p
     return dict(zip(p.keys.tolist(), unpack_tensors(p.values)))
@@ -70,7 +71,7 @@ def pack_int_dict(d: dict[int, int]) -> np.ndarray:
 
 
 def unpack_int_dict(a: np.ndarray | dict) -> dict[int, int]:
-    """Inverse of :func:`pack_int_dict`; a plain dict is passed through."""
+    """Inverse of :func:`pack_int_dict`; a plain dict (a checkpoint written before the packing) is passed through."""
     if isinstance(a, dict):
         return a
     return {int(k): int(v) for k, v in a.tolist()}
