@@ -3,6 +3,9 @@ and optimiser state; unchanged tensors are not written again; unreferenced blobs
 config comparison names the keys. (Kill-and-resume of whole runs: tests/test_faults.py.)"""
 from __future__ import annotations
 
+import hashlib
+import os
+
 import numpy as np
 import torch
 
@@ -105,3 +108,33 @@ def test_config_differences_name_the_keys():
     a = {"seed": 0, "mapping": {"iters": 40, "lr": 0.1}, "output": {"dir": "a"}, "slam": {"pipelined": True}}
     b = {"seed": 0, "mapping": {"iters": 20, "lr": 0.1}, "output": {"dir": "b"}, "slam": {"pipelined": False}}
     assert ck.config_differences(a, b) == ["mapping.iters: 40 -> 20"]
+
+
+def test_blobs_are_synced_before_the_state_and_only_committed_ones_are_trusted(tmp_path, monkeypatch):
+    """Blobs are written without an fsync each; one os.sync() precedes the rename of state.pkl. A blob file the
+    committed state does not name (left by a crash before that sync: it may hold anything) is written again when a
+    later checkpoint needs it, and stray ones are removed by the next commit."""
+    folder = ck.folder_of(tmp_path)
+    events = []
+    real_sync, real_write = os.sync, ck._fsync_write
+    monkeypatch.setattr(ck.os, "sync", lambda: (events.append("sync"), real_sync())[1])
+    monkeypatch.setattr(ck, "_fsync_write", lambda p, d: (events.append(p.name), real_write(p, d))[1])
+    a, b = torch.arange(2000.0), torch.arange(2000.0) * 3
+    store = ck.BlobStore(folder / "blobs")
+    tok = store.begin()
+    main, names = ck.dumps({"a": a}, store, tok)
+    ck.write(folder, store, {"seed": 0}, 1, 1, 0.0, main, b"", names)
+    store.end(tok)
+    assert events == ["sync", ck.STATE_NAME]
+    torn = hashlib.blake2b(ck._raw_bytes(b), digest_size=20).hexdigest()
+    (store.folder / f"{torn}.bin").write_bytes(b"torn")  # b's blob as a crash may leave it
+    stray = store.folder / ("0" * 40 + ".bin")
+    stray.write_bytes(b"x")
+    fresh = ck.BlobStore(folder / "blobs")  # the resuming process
+    tok = fresh.begin()
+    main, names = ck.dumps({"a": a, "b": b}, fresh, tok)
+    ck.write(folder, fresh, {"seed": 0}, 2, 2, 0.0, main, b"", names)
+    fresh.end(tok)
+    got = ck.loads(ck.read(tmp_path).main, ck.BlobStore(folder / "blobs"))
+    assert torch.equal(got["a"], a) and torch.equal(got["b"], b)
+    assert not stray.exists()

@@ -192,6 +192,28 @@ def test_deterministic_and_cached():
         op.update(torch.tensor([0]), torch.tensor([1]), grid()[None], torch.ones(1, H // 8, W // 8, dtype=torch.bool))
 
 
+def test_retired_pairs_keep_their_flow_unless_configured_not_to():
+    """keep_retired: edges leaving the active graph keep their cached flow, so a pair proposed again is served without
+    a new DIS flow (same targets); keep_retired=false forgets it, as drop_edges does."""
+    scene = plane_scene(*MOTION)
+    op = ClassicalUpdate(FrontendConfig(), torch.device("cpu"))
+    first = run(op, scene)
+    entry = op._pairs[(0, 1)]
+    calls = []
+    flows = op._flows
+    op._flows = lambda *a, **k: calls.append(a[:2]) or flows(*a, **k)
+    op.retire_edges(torch.tensor([0, 1]), torch.tensor([1, 0]))
+    assert op._pairs[(0, 1)] is entry
+    again = run(op, scene)
+    assert calls == [] and torch.equal(again.target, first.target) and torch.equal(again.weight, first.weight)
+    cfg = FrontendConfig()
+    cfg.classical.keep_retired = False
+    off = ClassicalUpdate(cfg, torch.device("cpu"))
+    run(off, scene)
+    off.retire_edges(torch.tensor([0, 1]), torch.tensor([1, 0]))
+    assert not off._pairs
+
+
 def test_mean_flow_matches_true_motion():
     a, b, za, zb, Hab, _ = plane_scene(*MOTION)
     op = ClassicalUpdate(FrontendConfig(), torch.device("cpu"))

@@ -68,6 +68,9 @@ class OracleUpdate:
     def drop_edges(self, ii, jj):
         pass
 
+    def retire_edges(self, ii, jj):
+        pass
+
     def _true(self, ii, jj):
         fr = sorted(set(ii.tolist()) | set(jj.tolist()))
         pos = {f: k for k, f in enumerate(fr)}

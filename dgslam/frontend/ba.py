@@ -92,21 +92,27 @@ def assemble(
     """
     N, h, w = disps.shape
     dev, dt = disps.device, disps.dtype
-    rep = reproject(poses_cw, disps, intr, ii, jj, jacobians=True, min_depth=params.min_depth)
+    rep = reproject(poses_cw, disps, intr, ii, jj, jacobians=True, min_depth=params.min_depth, source_jacobian=False)
     W = weight.to(dt) * rep.valid[..., None].to(dt)  # [E, h, w, 2]
     r = target.to(dt) - rep.coords
-    Ji, Jj, Jd = rep.Ji, rep.Jj, rep.Jd
+    Jj, Jd, Ad = rep.Jj, rep.Jd, rep.Ad
     free, fidx, kframes, kidx = _index_maps(N, fixed, ii, dev)
     P, K, hw = free.numel(), kframes.numel(), h * w
 
-    # pose-pose blocks, as batched matrix products over the 2 * h * w residual rows of each edge
+    # pose-pose blocks, as batched matrix products over the 2 * h * w residual rows of each edge. The source
+    # Jacobian of an edge is Ji = -Jj Ad(G_ij) with one 6 x 6 Ad per edge, so every Ji term follows from the Jj
+    # terms by 6 x 6 products (Hii = Ad^T Hjj Ad, Hij = -Ad^T Hjj, vi = -Ad^T vj, Ei = -Ej Ad): Ji is never formed
     E_ = ii.shape[0]
-    Ji2, Jj2 = Ji.reshape(E_, -1, 6), Jj.reshape(E_, -1, 6)
+    Jj2 = Jj.reshape(E_, -1, 6)
     W2, r2 = W.reshape(E_, -1, 1), r.reshape(E_, -1, 1)
-    WJi, WJj = Ji2 * W2, Jj2 * W2
-    WJiT, WJjT = WJi.transpose(1, 2), WJj.transpose(1, 2)
-    Hii, Hij, Hjj = torch.bmm(WJiT, Ji2), torch.bmm(WJiT, Jj2), torch.bmm(WJjT, Jj2)
-    vi, vj = torch.bmm(WJiT, r2)[..., 0], torch.bmm(WJjT, r2)[..., 0]
+    WJj = Jj2 * W2
+    WJjT = WJj.transpose(1, 2)
+    AdT = Ad.transpose(1, 2)
+    Hjj = torch.bmm(WJjT, Jj2)
+    vj = torch.bmm(WJjT, r2)[..., 0]
+    AtH = torch.bmm(AdT, Hjj)
+    Hii, Hij = torch.bmm(AtH, Ad), -AtH
+    vi = -torch.bmm(AdT, vj[..., None])[..., 0]
     fi, fj = fidx[ii], fidx[jj]
     # block sums by one-hot matrix products (fast, and deterministic on every device)
     pairs = torch.cat([fi * P + fi, fi * P + fj, fj * P + fi, fj * P + fj])
@@ -119,8 +125,10 @@ def assemble(
     # depth diagonal and pose-depth blocks (the depth of an edge is its source frame's)
     ki = kidx[ii]
     Jd2 = Jd.reshape(E_, -1, 1)
-    Ce = (Jd2 * Jd2 * W2).reshape(E_, hw, 2).sum(-1)
-    we = (Jd2 * W2 * r2).reshape(E_, hw, 2).sum(-1)
+    # sums over the 2 residual rows of a cell as explicit adds: torch's CPU reduction over an axis of length 2 cost
+    # ~4x the products (the two Ei/Ej sums were half of a window BA's assembly)
+    Ce = _pair_sum((Jd2 * Jd2 * W2).reshape(E_, hw, 2), -1)
+    we = _pair_sum((Jd2 * W2 * r2).reshape(E_, hw, 2), -1)
     C = _scatter_sum(Ce, ki, K)
     wv = _scatter_sum(we, ki, K)
     if disp_prior is not None and params.prior_weight > 0:
@@ -131,8 +139,8 @@ def assemble(
     C = C + params.disp_damping
     if eta is not None:
         C = C + eta[kframes].reshape(K, hw).to(dt)
-    Ei = (WJi * Jd2).reshape(E_, hw, 2, 6).sum(2)  # sum over the 2 residual rows of a cell
-    Ej = (WJj * Jd2).reshape(E_, hw, 2, 6).sum(2)
+    Ej = _pair_sum((WJj * Jd2).reshape(E_, hw, 2, 6), 2)  # sum over the 2 residual rows of a cell
+    Ei = -torch.bmm(Ej, Ad)
     keys = torch.cat([fi * K + ki, fj * K + ki])
     vals = torch.cat([Ei, Ej])
     m = torch.cat([fi >= 0, fj >= 0])
@@ -145,6 +153,12 @@ def assemble(
         Eb = torch.zeros(0, hw, 6, dtype=dt, device=dev)
     eq = NormalEquations(B=B, v=v, C=C, w=wv, E=Eb, E_pose=uniq // max(K, 1), E_depth=uniq % max(K, 1))
     return eq, free, kframes, fidx, kidx
+
+
+def _pair_sum(x: Tensor, dim: int) -> Tensor:
+    """``x.sum(dim)`` for an axis of length 2, as one add (the same values, several times faster on the CPU)."""
+    a, b = x.unbind(dim)
+    return a + b
 
 
 def _scatter_sum(values: Tensor, index: Tensor, n: int) -> Tensor:
@@ -202,15 +216,20 @@ def schur_solve(eq: NormalEquations, lm: float, ep: float, motion_only: bool = F
     EQ = eq.E * Q[eq.E_depth][..., None]  # [M, hw, 6]
     S = Bd
     if eq.E.shape[0]:
-        same = eq.E_depth[:, None] == eq.E_depth[None, :]
-        p1, p2 = torch.nonzero(same, as_tuple=True)
-        # chunk the pair products to bound memory
-        chunk = max(1, int(2e7 // max(1, eq.E.shape[1] * 6)))
+        # S = B - sum_k E_k C_k^-1 E_k^T, one matrix product per depth frame k over all the pose blocks that share it
+        # (gathering each pair of blocks first copied ~(poses per depth frame)^2 [hw, 6] blocks per solve)
+        hw = eq.E.shape[1]
         S = S.clone()
-        for s in range(0, p1.numel(), chunk):
-            a, b = p1[s : s + chunk], p2[s : s + chunk]
-            blk = torch.bmm(EQ[a].transpose(1, 2), eq.E[b])  # [n, 6, 6]
-            S = S - _scatter_sum(blk, eq.E_pose[a] * P + eq.E_pose[b], P * P).reshape(P, P, 6, 6)
+        keys, vals = [], []
+        for k in torch.unique(eq.E_depth).tolist():
+            sel = torch.nonzero(eq.E_depth == k).flatten()
+            m = sel.numel()
+            A = EQ[sel].permute(0, 2, 1).reshape(m * 6, hw)
+            G = (A @ eq.E[sel].permute(0, 2, 1).reshape(m * 6, hw).T).reshape(m, 6, m, 6).permute(0, 2, 1, 3)
+            pp = eq.E_pose[sel]
+            keys.append((pp[:, None] * P + pp[None, :]).reshape(-1))
+            vals.append(G.reshape(m * m, 6, 6))
+        S = S - _scatter_sum(torch.cat(vals), torch.cat(keys), P * P).reshape(P, P, 6, 6)
         corr = torch.bmm(EQ.transpose(1, 2), eq.w[eq.E_depth][..., None])[..., 0]  # [M, 6]
         rhs = eq.v - _scatter_sum(corr, eq.E_pose, P)
     else:

@@ -238,6 +238,13 @@ class ClassicalUpdate:
         for a, b in zip(ii.tolist(), jj.tolist()):
             self._pairs.pop((a, b), None)
 
+    def retire_edges(self, ii: Tensor, jj: Tensor) -> None:
+        """Edges leaving the active graph: with ``keep_retired`` their cached flows stay (until a frame of theirs
+        is removed), so a pair proposed again is not flowed again unless it is stale (``reflow_cells``); the flow
+        of a pair depends only on its two images and the start it was computed from, not on the edge's age."""
+        if not self.cfg.keep_retired:
+            self.drop_edges(ii, jj)
+
     def _frame(self, idx: int) -> dict:
         if idx not in self._frames:
             raise KeyError(f"frame {idx} was not added to the update operator (add_frame) or was removed")
@@ -303,7 +310,9 @@ class ClassicalUpdate:
         inb = (tx >= 0) & (tx <= Ws - 1) & (ty >= 0) & (ty <= Hs - 1)
         txy = torch.stack([tx, ty], -1)
         back = sample(f_ba, txy)  # [2, Hs, Ws]
-        e_fb = (f_ab + back).norm(dim=0) / c.flow_scale  # working-res pixels
+        s_fb = f_ab + back
+        # (not .norm(dim=0): torch's reduction over the outer axis of [2, Hs, Ws] took half of this function's time)
+        e_fb = torch.sqrt(s_fb[0] * s_fb[0] + s_fb[1] * s_fb[1]) / c.flow_scale  # working-res pixels
         w_pix = torch.exp(-((e_fb / c.fb_sigma) ** 2)) * inb
 
         if c.depth_sigma > 0 and fa["depth"] is not None and fb["depth"] is not None:

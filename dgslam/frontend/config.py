@@ -21,6 +21,7 @@ class ClassicalFlowConfig:
     affine_ridge: float = 0.01  # ridge on the slopes of the per-cell affine flow fit (pixels^-2 per unit weight)
     reflow_cells: float = 1.0  # 1/8-grid px; recompute a cached pair when the induced coords moved this far (median) from those its flow started from
     max_reflows: int = 1  # times a pair's flow may be recomputed from newer induced coords
+    keep_retired: bool = True  # a pair whose edges leave the active graph (max_factors, max_age) keeps its cached flow while both frames stay in the operator: proposed again, it is not flowed again unless stale (reflow_cells); false = forget it (late in a 3,000-frame crowd run, 44 % of the keyframes' pair flows were of retired pairs proposed again)
     retry_zero_below: float = 0.25  # mean cell weight in [0, 1] below which a pair is also flowed from zero motion (the better kept); 0 = never
 
 

@@ -82,6 +82,10 @@ class DroidUpdate:
         for a, b in zip(ii.tolist(), jj.tolist()):
             self._edges.pop((a, b), None)
 
+    def retire_edges(self, ii: Tensor, jj: Tensor) -> None:
+        """Edges leaving the active graph lose their hidden state, as in DROID-SLAM (a re-added edge starts afresh)."""
+        self.drop_edges(ii, jj)
+
     def _frame(self, idx: int) -> dict:
         if idx not in self._frames:
             raise KeyError(f"frame {idx} was not added to the update operator (add_frame) or was removed")

@@ -615,8 +615,8 @@ class Frontend:
         existing = [(posmap[i], posmap[j]) for i, j in zip(self.graph.ii.tolist(), self.graph.jj.tolist())]
         es = select_proximity_edges(t, t0, t1, dist, existing, cfg.frontend_radius, cfg.frontend_nms,
                                     cfg.frontend_thresh, cfg.max_factors)
-        self.graph.retire_old(self.op.drop_edges)
-        self.graph.add([(self.kf_order[i], self.kf_order[j]) for i, j in es], self.op.drop_edges, remove_old=True)
+        self.graph.retire_old(self.op.retire_edges)
+        self.graph.add([(self.kf_order[i], self.kf_order[j]) for i, j in es], self.op.retire_edges, remove_old=True)
 
     def _update(self, ii: Tensor, jj: Tensor, coords: Tensor, valid: Tensor,
                 op: Optional[UpdateOperator] = None) -> FlowRevision:

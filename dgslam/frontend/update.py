@@ -68,6 +68,11 @@ class UpdateOperator(Protocol):
         """Forget per-edge state (DROID's hidden states) of the edges (ii[e], jj[e])."""
         ...
 
+    def retire_edges(self, ii: Tensor, jj: Tensor) -> None:
+        """The edges (ii[e], jj[e]) leave the active graph (they may be proposed again later): drop their
+        state, or keep what would serve them again unchanged (the classical operator's cached flows)."""
+        ...
+
     def mean_flow(self, idx_a: int, idx_b: int) -> float:
         """Mean optical-flow magnitude (full-res pixels) from frame ``idx_a`` to ``idx_b`` (motion filter)."""
         ...

@@ -108,6 +108,7 @@ class Reprojection:
     Ji: Optional[Tensor] = None
     Jj: Optional[Tensor] = None
     Jd: Optional[Tensor] = None
+    Ad: Optional[Tensor] = None  # [E, 6, 6] adjoint of G_ij (Ji = -Jj Ad, per cell)
 
 
 def reproject(
@@ -118,6 +119,7 @@ def reproject(
     jj: Tensor,
     jacobians: bool = False,
     min_depth: float = 0.1,
+    source_jacobian: bool = True,
 ) -> Reprojection:
     """Flow induced by poses and inverse depths: ``Pi(G_ij o Pi^-1(p_i, d_i))`` for every cell.
 
@@ -126,8 +128,9 @@ def reproject(
         disps: [N, h, w] inverse depths (1/m) of the grid cells.
         intr: intrinsics of the ``h x w`` grid.
         ii, jj: [E] long, source and target frame of each edge (indices into poses/disps).
-        jacobians: also return Ji, Jj, Jd.
+        jacobians: also return Ji, Jj, Jd (and Ad).
         min_depth: metres; closer points (in either camera) are not valid.
+        source_jacobian: with ``jacobians``, also form Ji ``[E, h, w, 2, 6]`` (False: Ji is None; it is ``-Jj Ad``).
     """
     N, h, w = disps.shape
     grid = cell_grid(h, w, disps.dtype, disps.device)
@@ -142,12 +145,13 @@ def reproject(
     valid = (d > 0) & (depth_j > min_depth) & (1.0 / dz > min_depth)
     out = Reprojection(coords=coords, valid=valid, depth_j=depth_j)
     if jacobians:
-        out.Ji, out.Jj, out.Jd = _reprojection_jacobians(Xj, Gij, intr)
+        out.Ji, out.Jj, out.Jd, out.Ad = _reprojection_jacobians(Xj, Gij, intr, source=source_jacobian)
     return out
 
 
-def _reprojection_jacobians(Xj: Tensor, Gij: Tensor, intr: Intrinsics, eps: float = 1e-6) -> tuple[Tensor, Tensor, Tensor]:
-    """Ji, Jj ``[E, h, w, 2, 6]`` and Jd ``[E, h, w, 2]`` of :func:`reproject` at ``Xj [E, h, w, 4]`` (camera-j
+def _reprojection_jacobians(Xj: Tensor, Gij: Tensor, intr: Intrinsics, eps: float = 1e-6, source: bool = True
+                            ) -> tuple[Optional[Tensor], Tensor, Tensor, Tensor]:
+    """Ji (None unless ``source``), Jj ``[E, h, w, 2, 6]``, Jd ``[E, h, w, 2]`` and Ad ``[E, 6, 6]`` of :func:`reproject` at ``Xj [E, h, w, 4]`` (camera-j
     homogeneous points) in closed form: ``Jj = d pi / d X . [d I, -hat(P)]`` written out (as
     :func:`project_homogeneous_jacobian` times :func:`action_jacobian_homogeneous`, which the tests compare it with),
     ``Ji = -Jj Ad(G_ij)`` as one matrix product per edge, ``Jd = d pi / d X . G_ij[:, 3]``."""
@@ -162,11 +166,11 @@ def _reprojection_jacobians(Xj: Tensor, Gij: Tensor, intr: Intrinsics, eps: floa
     Jj = torch.stack([ru, rv], -2)  # [E, h, w, 2, 6]
     E_ = Xj.shape[0]
     Ad = se3.adjoint(Gij)  # [E, 6, 6]
-    Ji = -torch.bmm(Jj.reshape(E_, -1, 6), Ad).reshape(Jj.shape)
+    Ji = -torch.bmm(Jj.reshape(E_, -1, 6), Ad).reshape(Jj.shape) if source else None
     t = Gij[:, :3, 3]  # [E, 3]: d Xj / d d = G_ij[:, 3] (its 4th entry meets a zero column)
     tx, ty, tz = (t[:, k, None, None] for k in range(3))
     Jd = torch.stack([fx * iz * (tx - x * tz), fy * iz * (ty - y * tz)], -1)
-    return Ji, Jj, Jd
+    return Ji, Jj, Jd, Ad
 
 
 def frame_distance(

@@ -12,9 +12,12 @@ Layout (in the run folder)::
     checkpoint/blobs/<hash>.bin   the bytes of one large tensor (content-addressed: written once, shared by
                                   every checkpoint that still holds the tensor)
 
-Each file is written to a temporary name, flushed to disk (fsync) and renamed; ``state.pkl`` is renamed only after
-every blob it names exists, and blobs no checkpoint names any more are removed only after the rename. So the folder
-always holds one complete checkpoint (or none, before the first).
+Each file is written to a temporary name and renamed. Blobs are not flushed one by one (an fsync per file was most
+of a checkpoint's cost: ~100 new small blobs per keyframe in a long run); before ``state.pkl`` is renamed into place,
+one ``os.sync()`` makes every blob it names durable, and ``state.pkl`` itself is fsync'ed. A blob file left by a crash
+after that sync is never trusted: a new run trusts only the blobs the committed ``state.pkl`` names (others are
+written again when needed and removed by the next commit). Blobs no checkpoint names any more are removed only after
+the rename. So the folder always holds one complete checkpoint (or none, before the first).
 
 Only plain data is pickled: the loader, the semantic model, the worker thread and the config object are rebuilt by
 the resuming run (the config is compared key by key first, :func:`config_differences`).
@@ -75,6 +78,29 @@ def _fsync_write(path: Path, data: bytes) -> None:
         pass
 
 
+def _write_unsynced(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (temporary file, rename), not yet durably (:meth:`BlobStore.sync`)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except OSError as e:
+        raise OSError(e.errno, f"{e.strerror} (writing the checkpoint file {path})") from e
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _committed_blobs(folder: Path) -> set[str]:
+    """Names of the blobs the committed ``state.pkl`` beside ``folder`` refers to (empty when there is none)."""
+    try:
+        d = pickle.loads((folder.parent / STATE_NAME).read_bytes())
+        return set(d["blobs"]) if isinstance(d, dict) and "blobs" in d else set()
+    except Exception:  # none yet, or damaged: then nothing in the folder is trusted
+        return set()
+
+
 def _raw_bytes(t: torch.Tensor) -> bytes:
     c = t.detach().to("cpu").contiguous()
     if c.numel() == 0:
@@ -93,14 +119,38 @@ class BlobStore:
         self.folder = Path(folder)
         self._lock = threading.Lock()
         self._known: dict[int, tuple[Any, int, int, str]] = {}  # id -> (weakref, _version, data_ptr, name)
-        self._present: Optional[set[str]] = None
+        self._present: Optional[set[str]] = None  # names whose file holds their bytes
+        self._untrusted: set[str] = set()  # files found on disk that the committed checkpoint does not name
+        self._unsynced: list[Path] = []  # blob files written since the last sync()
         self._pending: dict[int, set[str]] = {}  # token -> names a not yet committed checkpoint refers to
         self._next_token = 0
 
     def _names_on_disk(self) -> set[str]:
         if self._present is None:
-            self._present = {p.stem for p in self.folder.glob("*.bin")} if self.folder.is_dir() else set()
+            on_disk = {p.stem for p in self.folder.glob("*.bin")} if self.folder.is_dir() else set()
+            trusted = _committed_blobs(self.folder) if on_disk else set()
+            self._present = on_disk & trusted
+            self._untrusted = on_disk - trusted
         return self._present
+
+    def sync(self) -> None:
+        """Make every blob written so far durable (one ``os.sync()``; an fsync per file where there is none)."""
+        with self._lock:
+            paths, self._unsynced = self._unsynced, []
+        if not paths:
+            return
+        if hasattr(os, "sync"):
+            os.sync()
+            return
+        for p in paths:  # pragma: no cover - platforms without sync()
+            try:
+                fd = os.open(p, os.O_RDONLY)
+            except FileNotFoundError:
+                continue
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
 
     def put(self, t: torch.Tensor, token: int) -> str:
         """Store ``t``'s bytes (if new) and return their name, protected by ``token`` (:meth:`begin`)."""
@@ -127,9 +177,12 @@ class BlobStore:
             self._pending[token].add(name)  # from now on collect() leaves it alone
         if not present:
             self.folder.mkdir(parents=True, exist_ok=True)
-            _fsync_write(self.folder / f"{name}.bin", data)
+            path = self.folder / f"{name}.bin"
+            _write_unsynced(path, data)
             with self._lock:
                 self._names_on_disk().add(name)
+                self._untrusted.discard(name)
+                self._unsynced.append(path)
         return name
 
     def read(self, name: str) -> bytes:
@@ -157,6 +210,8 @@ class BlobStore:
         with self._lock:
             protected = set(keep).union(*self._pending.values()) if self._pending else set(keep)
             drop = [n for n in self._names_on_disk() if n not in protected]
+            drop += [n for n in self._untrusted if n not in protected]
+            self._untrusted = set()
             for n in drop:
                 try:
                     (self.folder / f"{n}.bin").unlink()
@@ -303,6 +358,7 @@ def write(folder: Path, store: BlobStore, config: dict, position: int, frames: i
     folder.mkdir(parents=True, exist_ok=True)
     d = {"version": VERSION, "config": config, "position": int(position), "frames": int(frames),
          "loop_s": float(loop_s), "main": main, "worker": worker, "blobs": sorted(names), "extra": extra or {}}
+    store.sync()  # every blob it names is on disk before the state that names them
     _fsync_write(folder / STATE_NAME, pickle.dumps(d, protocol=pickle.HIGHEST_PROTOCOL))
     store.collect(names)
 
