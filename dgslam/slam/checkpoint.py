@@ -14,9 +14,9 @@ Layout (in the run folder)::
 
 Each file is written to a temporary name and renamed. Blobs are not flushed one by one (an fsync per file was most
 of a checkpoint's cost: ~100 new small blobs per keyframe in a long run); before ``state.pkl`` is renamed into place,
-one ``os.sync()`` makes every blob it names durable, and ``state.pkl`` itself is fsync'ed. A blob file left by a crash
-after that sync is never trusted: a new run trusts only the blobs the committed ``state.pkl`` names (others are
-written again when needed and removed by the next commit). Blobs no checkpoint names any more are removed only after
+one ``os.sync()`` makes every blob it names durable, and ``state.pkl`` itself is fsync'ed. A blob written after the
+last commit may be torn by a crash, so a new process trusts only the blobs the committed ``state.pkl`` names (others
+are written again when needed and removed by the next commit). Blobs no checkpoint names any more are removed only after
 the rename. So the folder always holds one complete checkpoint (or none, before the first).
 
 Only plain data is pickled: the loader, the semantic model, the worker thread and the config object are rebuilt by
