@@ -219,7 +219,6 @@ def schur_solve(eq: NormalEquations, lm: float, ep: float, motion_only: bool = F
         # S = B - sum_k E_k C_k^-1 E_k^T, one matrix product per depth frame k over all the pose blocks that share it
         # (gathering each pair of blocks first copied ~(poses per depth frame)^2 [hw, 6] blocks per solve)
         hw = eq.E.shape[1]
-        S = S.clone()
         keys, vals = [], []
         for k in torch.unique(eq.E_depth).tolist():
             sel = torch.nonzero(eq.E_depth == k).flatten()

@@ -54,42 +54,41 @@ class CheckpointError(RuntimeError):
     """No usable checkpoint, or one that does not belong to this config."""
 
 
+def _fsync_path(path: Path) -> None:
+    """fsync an existing file or folder by path."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _write_atomic(path: Path, data: bytes, durable: bool) -> None:
+    """Write ``data`` to ``path`` atomically (temporary file, rename); ``durable``: fsync the file before the rename
+    and the folder after it (else it is made durable later, :meth:`BlobStore.sync`)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            if durable:
+                f.flush()
+                os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as e:
+        raise OSError(e.errno, f"{e.strerror} (writing the checkpoint file {path})") from e
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    if durable:
+        try:
+            _fsync_path(path.parent)
+        except OSError:  # folders cannot be fsync'ed everywhere
+            pass
+
+
 def _fsync_write(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically and durably (temporary file, fsync, rename, fsync of the folder)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except OSError as e:
-        raise OSError(e.errno, f"{e.strerror} (writing the checkpoint file {path})") from e
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    try:
-        fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:  # folders cannot be fsync'ed everywhere
-        pass
-
-
-def _write_unsynced(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temporary file, rename), not yet durably (:meth:`BlobStore.sync`)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except OSError as e:
-        raise OSError(e.errno, f"{e.strerror} (writing the checkpoint file {path})") from e
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    _write_atomic(path, data, durable=True)
 
 
 def _committed_blobs(folder: Path) -> set[str]:
@@ -144,13 +143,9 @@ class BlobStore:
             return
         for p in paths:  # pragma: no cover - platforms without sync()
             try:
-                fd = os.open(p, os.O_RDONLY)
-            except FileNotFoundError:
+                _fsync_path(p)
+            except FileNotFoundError:  # collected since
                 continue
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
 
     def put(self, t: torch.Tensor, token: int) -> str:
         """Store ``t``'s bytes (if new) and return their name, protected by ``token`` (:meth:`begin`)."""
@@ -178,7 +173,7 @@ class BlobStore:
         if not present:
             self.folder.mkdir(parents=True, exist_ok=True)
             path = self.folder / f"{name}.bin"
-            _write_unsynced(path, data)
+            _write_atomic(path, data, durable=False)
             with self._lock:
                 self._names_on_disk().add(name)
                 self._untrusted.discard(name)
