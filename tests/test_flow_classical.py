@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from dgslam.frontend.classical import ClassicalUpdate, block_affine_intercept, blocks, rigid_depth_fit
+from dgslam.frontend.classical import ClassicalUpdate, block_affine_intercept, blocks, gauss_weight, rigid_depth_fit
 from dgslam.frontend.config import FrontendConfig
 from dgslam.frontend.update import UpdateOperator, make_update_operator
 
@@ -252,6 +252,37 @@ def test_block_affine_intercept_exact_for_affine_flow():
     x = torch.arange(h * B * w * B, dtype=torch.float64).reshape(h * B, w * B)
     bl = blocks(x, B)
     assert torch.equal(bl[1, 2], x[B : 2 * B, 2 * B : 3 * B].reshape(-1))
+
+
+def test_block_affine_intercept_is_the_ridge_weighted_least_squares_fit_of_each_block():
+    # a non-affine field and random weights: every block against its own normal equations solved in numpy
+    B, h, w, ridge = 4, 2, 3, 0.05
+    g = torch.Generator().manual_seed(3)
+    flow = torch.randn(2, h * B, w * B, generator=g, dtype=torch.float64)
+    wts = torch.rand(h * B, w * B, generator=g, dtype=torch.float64)
+    got = block_affine_intercept(flow, wts, B, ridge=ridge).numpy()
+    d = np.arange(B) - (B - 1) / 2.0
+    dy, dx = np.meshgrid(d, d, indexing="ij")
+    A = np.stack([np.ones(B * B), dx.ravel(), dy.ravel()], -1)
+    for by in range(h):
+        for bx in range(w):
+            sl = (slice(by * B, (by + 1) * B), slice(bx * B, (bx + 1) * B))
+            wv = wts[sl].numpy().ravel()
+            M = A.T @ (wv[:, None] * A) + ridge * wv.sum() * np.diag([1e-9, 1.0, 1.0])
+            for c in range(2):
+                sol = np.linalg.solve(M, A.T @ (wv * flow[c][sl].numpy().ravel()))
+                assert abs(got[by, bx, c] - sol[0]) < 1e-9
+
+
+def test_gauss_weight_is_the_gaussian_and_never_negative_or_larger_than_its_floor_far_out():
+    x = torch.tensor([0.0, 0.5, -1.0, 3.0, 8.9, 9.5, 50.0, -1e4, float("inf")])
+    got = gauss_weight(x, 1.0)
+    ref = torch.exp(-(x.double() ** 2))
+    near = x.abs() < 9.0
+    assert torch.allclose(got[near].double(), ref[near], rtol=1e-4, atol=0.0)
+    far = ~near
+    assert bool((got[far] >= 0).all()) and bool((got[far] <= 2e-35).all())
+    assert abs(float(gauss_weight(torch.tensor([2.0]), 2.0)) - math.exp(-1.0)) < 1e-6
 
 
 def test_rigid_depth_fit_recovers_plane_motion():

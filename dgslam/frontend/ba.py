@@ -17,8 +17,9 @@ the elimination (so one step is exactly the damped step of the full system, whic
 reference :func:`ba_step_dense` solves directly); DROID's learned damping eta, or the constant
 ``disp_damping`` when the operator gives none, is added to C.
 
-Everything is vectorised: per-edge blocks are summed with ``index_put_(accumulate=True)``; the
-E C^-1 E^T product runs over pairs of (pose, depth-frame) blocks that share a depth frame.
+Everything is vectorised: per-edge blocks are summed by :func:`_scatter_sum`; the Jacobians come in the planar
+layout of :func:`dgslam.geometry.projective.reproject` (``planar=True``: one contiguous plane of cells per entry), so
+the products over cells are batched matrix products without copies; E C^-1 E^T is one product per depth frame.
 """
 from __future__ import annotations
 
@@ -51,7 +52,7 @@ class NormalEquations:
     """Assembled system for P free poses and K depth frames of ``h x w`` cells.
 
     B: [P, P, 6, 6]; v: [P, 6]; C: [K, hw]; w: [K, hw]
-    E: [M, hw, 6] blocks; E_pose: [M] free-pose index; E_depth: [M] depth-frame index
+    E: [M, 6, hw] blocks (twist component, cell); E_pose: [M] free-pose index; E_depth: [M] depth-frame index
     """
 
     B: Tensor
@@ -92,29 +93,28 @@ def assemble(
     """
     N, h, w = disps.shape
     dev, dt = disps.device, disps.dtype
-    rep = reproject(poses_cw, disps, intr, ii, jj, jacobians=True, min_depth=params.min_depth, source_jacobian=False)
-    W = weight.to(dt) * rep.valid[..., None].to(dt)  # [E, h, w, 2]
-    r = target.to(dt) - rep.coords
-    Jj, Jd, Ad = rep.Jj, rep.Jd, rep.Ad
+    rep = reproject(poses_cw, disps, intr, ii, jj, jacobians=True, min_depth=params.min_depth, planar=True)
+    E_ = ii.shape[0]
+    hw = h * w
+    # residual rows in the planar layout of the Jacobians: [E, 2, hw] (row u/v, cell)
+    W = (weight.to(dt) * rep.valid[..., None].to(dt)).reshape(E_, hw, 2).transpose(1, 2)
+    r = (target.to(dt) - rep.coords).reshape(E_, hw, 2).transpose(1, 2)
+    Jj, Jd, Ad = rep.Jj, rep.Jd, rep.Ad  # [E, 6, 2, hw], [E, 2, hw], [E, 6, 6]
     free, fidx, kframes, kidx = _index_maps(N, fixed, ii, dev)
-    P, K, hw = free.numel(), kframes.numel(), h * w
+    P, K = free.numel(), kframes.numel()
 
     # pose-pose blocks, as batched matrix products over the 2 * h * w residual rows of each edge. The source
     # Jacobian of an edge is Ji = -Jj Ad(G_ij) with one 6 x 6 Ad per edge, so every Ji term follows from the Jj
     # terms by 6 x 6 products (Hii = Ad^T Hjj Ad, Hij = -Ad^T Hjj, vi = -Ad^T vj, Ei = -Ej Ad): Ji is never formed
-    E_ = ii.shape[0]
-    Jj2 = Jj.reshape(E_, -1, 6)
-    W2, r2 = W.reshape(E_, -1, 1), r.reshape(E_, -1, 1)
-    WJj = Jj2 * W2
-    WJjT = WJj.transpose(1, 2)
+    WJ = Jj * W[:, None]  # [E, 6, 2, hw]
+    WJ2, Jj2 = WJ.reshape(E_, 6, 2 * hw), Jj.reshape(E_, 6, 2 * hw)
+    Hjj = torch.bmm(WJ2, Jj2.transpose(1, 2))
+    vj = torch.bmm(WJ2, r.reshape(E_, 2 * hw, 1))[..., 0]
     AdT = Ad.transpose(1, 2)
-    Hjj = torch.bmm(WJjT, Jj2)
-    vj = torch.bmm(WJjT, r2)[..., 0]
     AtH = torch.bmm(AdT, Hjj)
     Hii, Hij = torch.bmm(AtH, Ad), -AtH
     vi = -torch.bmm(AdT, vj[..., None])[..., 0]
     fi, fj = fidx[ii], fidx[jj]
-    # block sums by one-hot matrix products (fast, and deterministic on every device)
     pairs = torch.cat([fi * P + fi, fi * P + fj, fj * P + fi, fj * P + fj])
     okp = torch.cat([(fi >= 0) & (fi >= 0), (fi >= 0) & (fj >= 0), (fj >= 0) & (fi >= 0), (fj >= 0) & (fj >= 0)])
     Hs = torch.cat([Hii, Hij, Hij.transpose(-1, -2), Hjj])
@@ -122,13 +122,12 @@ def assemble(
     okv = torch.cat([fi >= 0, fj >= 0])
     v = _scatter_sum(torch.cat([vi, vj])[okv], torch.cat([fi, fj])[okv], P)
 
-    # depth diagonal and pose-depth blocks (the depth of an edge is its source frame's)
+    # depth diagonal and pose-depth blocks (the depth of an edge is its source frame's); sums over the 2 residual
+    # rows of a cell are explicit adds of the two planes
     ki = kidx[ii]
-    Jd2 = Jd.reshape(E_, -1, 1)
-    # sums over the 2 residual rows of a cell as explicit adds: torch's CPU reduction over an axis of length 2 cost
-    # ~4x the products (the two Ei/Ej sums were half of a window BA's assembly)
-    Ce = _pair_sum((Jd2 * Jd2 * W2).reshape(E_, hw, 2), -1)
-    we = _pair_sum((Jd2 * W2 * r2).reshape(E_, hw, 2), -1)
+    WJd = W * Jd  # [E, 2, hw]
+    Ce = WJd[:, 0] * Jd[:, 0] + WJd[:, 1] * Jd[:, 1]
+    we = WJd[:, 0] * r[:, 0] + WJd[:, 1] * r[:, 1]
     C = _scatter_sum(Ce, ki, K)
     wv = _scatter_sum(we, ki, K)
     if disp_prior is not None and params.prior_weight > 0:
@@ -139,42 +138,41 @@ def assemble(
     C = C + params.disp_damping
     if eta is not None:
         C = C + eta[kframes].reshape(K, hw).to(dt)
-    Ej = _pair_sum((WJj * Jd2).reshape(E_, hw, 2, 6), 2)  # sum over the 2 residual rows of a cell
-    Ei = -torch.bmm(Ej, Ad)
+    Ej = Jj[:, :, 0] * WJd[:, None, 0] + Jj[:, :, 1] * WJd[:, None, 1]  # [E, 6, hw]
+    Ei = -torch.bmm(AdT, Ej)
+    # (pose, depth frame) blocks: Ei and Ej are summed into them separately (concatenating and masking them copied
+    # 2 x [E, 6, hw] twice); a block of a fixed pose goes to a spare last row that is dropped
+    mi, mj = fi >= 0, fj >= 0
     keys = torch.cat([fi * K + ki, fj * K + ki])
-    vals = torch.cat([Ei, Ej])
-    m = torch.cat([fi >= 0, fj >= 0])
-    keys, vals = keys[m], vals[m]
-    if keys.numel():
-        uniq, inv = torch.unique(keys, return_inverse=True)
-        Eb = _scatter_sum(vals.reshape(vals.shape[0], -1), inv, uniq.numel()).reshape(-1, hw, 6)
+    uniq, inv = torch.unique(keys[torch.cat([mi, mj])], return_inverse=True)
+    n = uniq.numel()
+    if n:
+        slot = torch.full((2 * E_,), n, dtype=torch.long, device=dev)
+        slot[torch.cat([mi, mj])] = inv
+        Eb = _scatter_sum(Ei.reshape(E_, -1), slot[:E_], n + 1)
+        Eb = _scatter_sum(Ej.reshape(E_, -1), slot[E_:], n + 1, out=Eb)[:n].reshape(n, 6, hw)
     else:
-        uniq = keys
-        Eb = torch.zeros(0, hw, 6, dtype=dt, device=dev)
+        Eb = torch.zeros(0, 6, hw, dtype=dt, device=dev)
     eq = NormalEquations(B=B, v=v, C=C, w=wv, E=Eb, E_pose=uniq // max(K, 1), E_depth=uniq % max(K, 1))
     return eq, free, kframes, fidx, kidx
 
 
-def _pair_sum(x: Tensor, dim: int) -> Tensor:
-    """``x.sum(dim)`` for an axis of length 2, as one add (the same values, several times faster on the CPU)."""
-    a, b = x.unbind(dim)
-    return a + b
-
-
-def _scatter_sum(values: Tensor, index: Tensor, n: int) -> Tensor:
-    """``out[k] = sum of values[index == k]``: ``values [R, ...]``, ``index [R]`` -> ``[n, ...]``.
+def _scatter_sum(values: Tensor, index: Tensor, n: int, out: Optional[Tensor] = None) -> Tensor:
+    """``out[k] = sum of values[index == k]``: ``values [R, ...]``, ``index [R]`` -> ``[n, ...]``; with ``out``
+    (``[n, ...]``) the sums are added to it (in place on the CPU).
 
     On the CPU an ``index_add_`` (sequential, so deterministic; O(R) where the one-hot product is O(n R) and took
     most of a window BA's assembly: BENCHMARKS.md "Speed"); elsewhere a one-hot matrix product (GPU scatters use
     atomics, whose order varies from run to run).
     """
     flat = values.reshape(values.shape[0], -1)
+    shape = (n,) + values.shape[1:]
     if values.device.type == "cpu":
-        out = torch.zeros(n, flat.shape[1], dtype=values.dtype, device=values.device).index_add_(0, index, flat)
-    else:
-        onehot = (index[None, :] == torch.arange(n, device=index.device)[:, None]).to(values.dtype)
-        out = onehot @ flat
-    return out.reshape((n,) + values.shape[1:])
+        acc = torch.zeros(n, flat.shape[1], dtype=values.dtype, device=values.device) if out is None else out.reshape(n, -1)
+        return acc.index_add_(0, index, flat).reshape(shape)
+    onehot = (index[None, :] == torch.arange(n, device=index.device)[:, None]).to(values.dtype)
+    summed = (onehot @ flat).reshape(shape)
+    return summed if out is None else out + summed
 
 
 def damp_pose_block(B: Tensor, lm: float, ep: float) -> Tensor:
@@ -213,23 +211,22 @@ def schur_solve(eq: NormalEquations, lm: float, ep: float, motion_only: bool = F
         dx = solve_spd(S, eq.v.reshape(-1)).reshape(P, 6) if P else eq.v.new_zeros(0, 6)
         return dx, torch.zeros_like(eq.w)
     Q = 1.0 / eq.C  # [K, hw]
-    EQ = eq.E * Q[eq.E_depth][..., None]  # [M, hw, 6]
+    EQ = eq.E * Q[eq.E_depth][:, None]  # [M, 6, hw]
     S = Bd
     if eq.E.shape[0]:
         # S = B - sum_k E_k C_k^-1 E_k^T, one matrix product per depth frame k over all the pose blocks that share it
-        # (gathering each pair of blocks first copied ~(poses per depth frame)^2 [hw, 6] blocks per solve)
-        hw = eq.E.shape[1]
+        # (gathering each pair of blocks first copied ~(poses per depth frame)^2 [6, hw] blocks per solve)
+        hw = eq.E.shape[2]
         keys, vals = [], []
         for k in torch.unique(eq.E_depth).tolist():
             sel = torch.nonzero(eq.E_depth == k).flatten()
             m = sel.numel()
-            A = EQ[sel].permute(0, 2, 1).reshape(m * 6, hw)
-            G = (A @ eq.E[sel].permute(0, 2, 1).reshape(m * 6, hw).T).reshape(m, 6, m, 6).permute(0, 2, 1, 3)
+            G = (EQ[sel].reshape(m * 6, hw) @ eq.E[sel].reshape(m * 6, hw).T).reshape(m, 6, m, 6).permute(0, 2, 1, 3)
             pp = eq.E_pose[sel]
             keys.append((pp[:, None] * P + pp[None, :]).reshape(-1))
             vals.append(G.reshape(m * m, 6, 6))
         S = S - _scatter_sum(torch.cat(vals), torch.cat(keys), P * P).reshape(P, P, 6, 6)
-        corr = torch.bmm(EQ.transpose(1, 2), eq.w[eq.E_depth][..., None])[..., 0]  # [M, 6]
+        corr = torch.bmm(EQ, eq.w[eq.E_depth][..., None])[..., 0]  # [M, 6]
         rhs = eq.v - _scatter_sum(corr, eq.E_pose, P)
     else:
         rhs = eq.v
@@ -241,7 +238,7 @@ def schur_solve(eq: NormalEquations, lm: float, ep: float, motion_only: bool = F
     # back-substitution: dz = C^-1 (w - E^T dx)
     back = eq.w.clone()
     if eq.E.shape[0] and P:
-        etdx = torch.bmm(eq.E, dx[eq.E_pose][..., None])[..., 0]  # [M, hw]
+        etdx = torch.bmm(dx[eq.E_pose][:, None, :], eq.E)[:, 0]  # [M, hw]
         back = back - _scatter_sum(etdx, eq.E_depth, back.shape[0])
     dz = Q * back
     return dx, dz

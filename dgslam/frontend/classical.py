@@ -72,16 +72,25 @@ def upsample_cells(x: Tensor, B: int) -> Tensor:
     return F.interpolate(x[None], scale_factor=B, mode="bilinear", align_corners=False)[0]
 
 
+def sample_grid(x: Tensor, y: Tensor, H: int, W: int) -> Tensor:
+    """grid_sample's normalised grid ``[1, 1, N, 2]`` for pixel coords x, y (any equal shapes, pixel centres at
+    integers) in an image of ``H x W``: build it once when several images are sampled at the same points."""
+    return torch.stack([(x + 0.5) * (2.0 / W) - 1.0, (y + 0.5) * (2.0 / H) - 1.0], -1).reshape(1, 1, -1, 2)
+
+
+def sample_at(img: Tensor, grid: Tensor, shape: tuple[int, ...], mode: str = "bilinear") -> Tensor:
+    """Sample img [C, H, W] at a :func:`sample_grid` -> ``[C, *shape]`` (border value outside the image)."""
+    out = F.grid_sample(img[None], grid, mode=mode, padding_mode="border", align_corners=False)
+    return out.reshape(img.shape[0], *shape)
+
+
 def sample(img: Tensor, xy: Tensor, mode: str = "bilinear") -> Tensor:
     """Sample img [C, H, W] at pixel coords xy [..., 2] (x, y; pixel centres at integers) -> [C, ...].
 
     Outside the image the border value is returned (callers mask out-of-bounds separately).
     """
-    C, H, W = img.shape
-    g = torch.stack([(xy[..., 0] + 0.5) * (2.0 / W) - 1.0, (xy[..., 1] + 0.5) * (2.0 / H) - 1.0], -1)
-    shp = xy.shape[:-1]
-    out = F.grid_sample(img[None], g.reshape(1, 1, -1, 2), mode=mode, padding_mode="border", align_corners=False)
-    return out.reshape(C, *shp)
+    _, H, W = img.shape
+    return sample_at(img, sample_grid(xy[..., 0], xy[..., 1], H, W), tuple(xy.shape[:-1]), mode)
 
 
 def fill_invalid(field: Tensor, ok: Tensor, max_iters: int = 64) -> Tensor:
@@ -105,6 +114,13 @@ def fill_invalid(field: Tensor, ok: Tensor, max_iters: int = 64) -> Tensor:
     return x[0].permute(1, 2, 0)
 
 
+def gauss_weight(x: Tensor, sigma: float) -> Tensor:
+    """``exp(-(x / sigma)^2)``, elementwise. The exponent is clamped at 80 (a weight of 1.8e-35 instead of an exact
+    or denormal zero): torch's CPU exp takes a slow path, ~15x, on every element whose result underflows, and wild
+    residuals (occlusions, movers) are common."""
+    return torch.exp(-((x / sigma) ** 2).clamp(max=80.0))
+
+
 def block_affine_intercept(flow: Tensor, w: Tensor, B: int, ridge: float) -> Tensor:
     """Value at each block centre of a weighted affine fit of a pixel field.
 
@@ -117,11 +133,14 @@ def block_affine_intercept(flow: Tensor, w: Tensor, B: int, ridge: float) -> Ten
     A = torch.stack([torch.ones_like(dx), dx, dy], -1).reshape(B * B, 3)  # [B*B, 3]
     wb = blocks(w, B)  # [h, w, BB]
     fb = blocks(flow, B)  # [2, h, w, BB]
-    M = torch.einsum("hwp,pi,pj->hwij", wb, A, A)
+    hc, wc = wb.shape[:2]
+    # as matrix products over the block's pixels (a three-operand einsum took ~15x as long on the CPU)
+    M = (wb.reshape(hc * wc, B * B) @ (A[:, :, None] * A[:, None, :]).reshape(B * B, 9)).reshape(hc, wc, 3, 3)
     sw = wb.sum(-1).clamp_min(1e-12)
     reg = torch.diag(torch.tensor([1e-9, 1.0, 1.0], dtype=flow.dtype, device=flow.device))
     M = M + ridge * sw[..., None, None] * reg
-    rhs = torch.einsum("hwp,pi,chwp->hwic", wb, A, fb)  # [h, w, 3, 2]
+    C = fb.shape[0]
+    rhs = ((wb * fb).reshape(C, hc * wc, B * B) @ A).permute(1, 2, 0).reshape(hc, wc, 3, C)  # [h, w, 3, 2]
     sol = torch.linalg.solve(M, rhs)  # [h, w, 3, 2]: rows intercept, d/dx, d/dy
     return sol[..., 0, :]
 
@@ -308,16 +327,16 @@ class ClassicalUpdate:
         )
         tx, ty = xs + f_ab[0], ys + f_ab[1]
         inb = (tx >= 0) & (tx <= Ws - 1) & (ty >= 0) & (ty <= Hs - 1)
-        txy = torch.stack([tx, ty], -1)
-        back = sample(f_ba, txy)  # [2, Hs, Ws]
+        grid = sample_grid(tx, ty, Hs, Ws)  # the points a -> b, for every image of b sampled there
+        back = sample_at(f_ba, grid, (Hs, Ws))  # [2, Hs, Ws]
         s_fb = f_ab + back
         # (not .norm(dim=0): torch's reduction over the outer axis of [2, Hs, Ws] took half of this function's time)
         e_fb = torch.sqrt(s_fb[0] * s_fb[0] + s_fb[1] * s_fb[1]) / c.flow_scale  # working-res pixels
-        w_pix = torch.exp(-((e_fb / c.fb_sigma) ** 2)) * inb
+        w_pix = gauss_weight(e_fb, c.fb_sigma) * inb
 
         if c.depth_sigma > 0 and fa["depth"] is not None and fb["depth"] is not None:
             za = fa["depth"]
-            zb = sample(fb["depth"][None], txy, mode="nearest")[0]
+            zb = sample_at(fb["depth"][None], grid, (Hs, Ws), mode="nearest")[0]
             has = (za > 0) & (zb > 0) & inb
             fit_px = has & (w_pix > 0.5)
             stride = max(1, int((fit_px.sum().item() / c.depth_fit_points) ** 0.5))  # deterministic subsample
@@ -330,7 +349,7 @@ class ClassicalUpdate:
             if coef is not None:
                 pred = coef[0] * un * za + coef[1] * vn * za + coef[2] * za + coef[3]
                 r = (pred - zb).abs() / zb.clamp_min(1e-6)
-                w_d = torch.exp(-((r / c.depth_sigma) ** 2))
+                w_d = gauss_weight(r, c.depth_sigma)
                 w_pix = w_pix * torch.where(has, w_d, torch.ones_like(w_d))
 
         target_px = block_affine_intercept(f_ab, w_pix, B, c.affine_ridge)  # [h, w, 2] flow-res px
@@ -347,11 +366,11 @@ class ClassicalUpdate:
         cell_w = wb.mean(-1)
         # photometric: zero-mean block intensities of a vs b warped, weighted mean abs residual
         ia = blocks(fa["gray"], B)
-        ib = blocks(sample(fb["gray"][None], txy)[0], B)
+        ib = blocks(sample_at(fb["gray"][None], grid, (Hs, Ws))[0], B)
         ia = ia - (wb * ia).sum(-1, keepdim=True) / sw[..., None]
         ib = ib - (wb * ib).sum(-1, keepdim=True) / sw[..., None]
         r_ph = (wb * (ia - ib).abs()).sum(-1) / sw
-        cell_w = cell_w * torch.exp(-((r_ph / c.photo_sigma) ** 2))
+        cell_w = cell_w * gauss_weight(r_ph, c.photo_sigma)
         # per-axis texture: mean squared gradient (x constrains x, y constrains y)
         s2 = blocks(fa["grad2"], B).mean(-1).permute(1, 2, 0)  # [h, w, 2]
         tau2 = c.texture_tau**2

@@ -100,6 +100,9 @@ class Reprojection:
     Ji: [E, h, w, 2, 6] d coords / d xi_i (left twist of world-to-camera pose ii[e])
     Jj: [E, h, w, 2, 6] d coords / d xi_j
     Jd: [E, h, w, 2] d coords / d disp_i (inverse depth of the source cell, 1/m)
+
+    With ``planar=True`` (:func:`reproject`) Jj is ``[E, 6, 2, h*w]`` (twist component, row u/v, cell) and Jd
+    ``[E, 2, h*w]``: the layout the bundle adjustment multiplies without copies; Ji is not formed.
     """
 
     coords: Tensor
@@ -120,6 +123,7 @@ def reproject(
     jacobians: bool = False,
     min_depth: float = 0.1,
     source_jacobian: bool = True,
+    planar: bool = False,
 ) -> Reprojection:
     """Flow induced by poses and inverse depths: ``Pi(G_ij o Pi^-1(p_i, d_i))`` for every cell.
 
@@ -131,12 +135,13 @@ def reproject(
         jacobians: also return Ji, Jj, Jd (and Ad).
         min_depth: metres; closer points (in either camera) are not valid.
         source_jacobian: with ``jacobians``, also form Ji ``[E, h, w, 2, 6]`` (False: Ji is None; it is ``-Jj Ad``).
+        planar: with ``jacobians``, Jj and Jd in the planar layout (see :class:`Reprojection`; Ji is then None).
     """
     N, h, w = disps.shape
     grid = cell_grid(h, w, disps.dtype, disps.device)
     Gij = relative_poses(poses_cw, ii, jj)  # [E, 4, 4]
     X = backproject_inverse_depth(grid.expand(ii.shape[0], h, w, 2), disps[ii], intr)  # [E, h, w, 4]
-    Xj = torch.einsum("eab,ehwb->ehwa", Gij, X)
+    Xj = _transform(Gij, X)
     coords = project_homogeneous(Xj, intr)
     d = X[..., 3]
     # the camera-j depth of the point is Xj_z / d (d > 0); valid when both depths exceed min_depth
@@ -145,8 +150,18 @@ def reproject(
     valid = (d > 0) & (depth_j > min_depth) & (1.0 / dz > min_depth)
     out = Reprojection(coords=coords, valid=valid, depth_j=depth_j)
     if jacobians:
-        out.Ji, out.Jj, out.Jd, out.Ad = _reprojection_jacobians(Xj, Gij, intr, source=source_jacobian)
+        if planar:
+            out.Jj, out.Jd, out.Ad = _reprojection_jacobians_planar(Xj, Gij, intr)
+        else:
+            out.Ji, out.Jj, out.Jd, out.Ad = _reprojection_jacobians(Xj, Gij, intr, source=source_jacobian)
     return out
+
+
+def _transform(G: Tensor, X: Tensor) -> Tensor:
+    """``G [E, 4, 4]`` applied to the homogeneous points ``X [E, h, w, 4]`` of each edge (one batched product; the
+    equivalent einsum took 2.5x as long on the CPU)."""
+    E_ = X.shape[0]
+    return torch.bmm(X.reshape(E_, -1, 4), G.transpose(1, 2)).reshape(X.shape)
 
 
 def _reprojection_jacobians(Xj: Tensor, Gij: Tensor, intr: Intrinsics, eps: float = 1e-6, source: bool = True
@@ -173,6 +188,34 @@ def _reprojection_jacobians(Xj: Tensor, Gij: Tensor, intr: Intrinsics, eps: floa
     return Ji, Jj, Jd, Ad
 
 
+def _reprojection_jacobians_planar(Xj: Tensor, Gij: Tensor, intr: Intrinsics, eps: float = 1e-6
+                                   ) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`_reprojection_jacobians`' Jj, Jd and Ad with Jj ``[E, 6, 2, h*w]`` and Jd ``[E, 2, h*w]``: each entry
+    is written as one contiguous plane of cells (stacking along the last axis interleaves 12 values per cell, a
+    strided write that cost more than the arithmetic)."""
+    E_ = Xj.shape[0]
+    X, Y, Z, d = Xj.reshape(E_, -1, 4).unbind(-1)  # [E, hw] each
+    Zs = torch.where(Z.abs() < eps, torch.full_like(Z, eps), Z)
+    iz = 1.0 / Zs
+    x, y = X * iz, Y * iz
+    fx, fy = intr.fx, intr.fy
+    zero = torch.zeros_like(X)
+    diz = d * iz
+    xy = x * y
+    # per twist component k: (row u, row v), the same entries as _reprojection_jacobians' ru, rv
+    Jj = torch.stack([fx * diz, zero,
+                      zero, fy * diz,
+                      -fx * x * diz, -fy * y * diz,
+                      -fx * xy, -fy * (1 + y * y),
+                      fx * (1 + x * x), fy * xy,
+                      -fx * y, fy * x], 1).reshape(E_, 6, 2, -1)
+    Ad = se3.adjoint(Gij)
+    t = Gij[:, :3, 3]
+    tx, ty, tz = (t[:, k, None] for k in range(3))
+    Jd = torch.stack([fx * iz * (tx - x * tz), fy * iz * (ty - y * tz)], 1)  # [E, 2, hw]
+    return Jj, Jd, Ad
+
+
 def frame_distance(
     poses_cw: Tensor,
     disps: Tensor,
@@ -194,7 +237,7 @@ def frame_distance(
     Gt = Gij.clone()
     Gt[:, :3, :3] = torch.eye(3, dtype=Gij.dtype, device=Gij.device)
     X = backproject_inverse_depth(grid.expand(ii.shape[0], h, w, 2), disps[ii], intr)
-    Xt = torch.einsum("eab,ehwb->ehwa", Gt, X)
+    Xt = _transform(Gt, X)
     ct = project_homogeneous(Xt, intr)
     ft = (ct - grid).norm(dim=-1)
     ff = (full.coords - grid).norm(dim=-1)
