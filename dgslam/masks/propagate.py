@@ -78,7 +78,12 @@ def propagate_labels(
     new_age = a + 1
     passing = ok & (a >= 0) & same & (new_age <= max_age)
     big = torch.iinfo(torch.long).max
-    best = torch.where(passing, new_age, torch.full_like(new_age, big)).amin(0)
+    cand = torch.where(passing, new_age, torch.full_like(new_age, big))
+    # the minimum over the N window keyframes as N - 1 elementwise minima: torch's CPU amin(0) of an int64
+    # [N, H, W] took ~40 ms at 320 x 240, 60x as long (the float reduction is fast)
+    best = cand[0]
+    for k in range(1, N):
+        best = torch.minimum(best, cand[k])
     return torch.where(best == big, none, best)
 
 
