@@ -156,3 +156,19 @@ def test_closed_form_reprojection_jacobians_equal_the_chain_rule_products():
     torch.testing.assert_close(rep.Jj, Jj)
     torch.testing.assert_close(rep.Ji, -(Jj @ se3.adjoint(Gij)[:, None, None]))
     torch.testing.assert_close(rep.Jd, (Jp @ Gij[:, None, None, :, 3:4])[..., 0])
+
+
+def test_planar_jacobians_are_the_same_entries_in_the_planar_layout():
+    """reproject(planar=True): Jj [E, 6, 2, h*w] and Jd [E, 2, h*w] hold exactly the cells' Jacobians of the default
+    layout (which the finite-difference test above checks)."""
+    gen = torch.Generator().manual_seed(7)
+    G = _random_poses(3, gen, 0.2)
+    d = torch.rand(3, 6, 8, generator=gen, dtype=torch.float64) * 0.8 + 0.1
+    ii, jj = torch.tensor([0, 1, 2, 2]), torch.tensor([1, 2, 0, 1])
+    ref = reproject(G, d, INTR, ii, jj, jacobians=True)
+    pl = reproject(G, d, INTR, ii, jj, jacobians=True, planar=True)
+    assert pl.Ji is None and pl.Jj.shape == (4, 6, 2, 48) and pl.Jd.shape == (4, 2, 48)
+    torch.testing.assert_close(pl.Jj, ref.Jj.reshape(4, 48, 2, 6).permute(0, 3, 2, 1), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(pl.Jd, ref.Jd.reshape(4, 48, 2).permute(0, 2, 1), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(pl.coords, ref.coords)
+    torch.testing.assert_close(pl.Ad, ref.Ad)
