@@ -104,12 +104,13 @@ def main(argv=None) -> int:
         return 2
     except KeyboardInterrupt:  # Ctrl-C while the folder loads
         return 130
-    print(f"viewer: {view.url}  ({args.run_dir}; Ctrl-C to stop)", flush=True)
-    end = time.monotonic() + args.seconds if args.seconds >= 0 else float("inf")
     # an explicit handler, as `dgslam run` has: Python's default Ctrl-C handling is not installed in a process started
-    # with SIGINT ignored (a background job of a non-interactive shell, some service managers)
+    # with SIGINT ignored (a background job of a non-interactive shell, some service managers). It is in place before
+    # the ready line is printed, so a Ctrl-C sent as soon as that line appears is never lost
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    print(f"viewer: {view.url}  ({args.run_dir}; Ctrl-C to stop)", flush=True)
+    end = time.monotonic() + args.seconds if args.seconds >= 0 else float("inf")
     try:
         while time.monotonic() < end and not stop.is_set():
             stop.wait(0.5)
