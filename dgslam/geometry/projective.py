@@ -167,24 +167,15 @@ def _transform(G: Tensor, X: Tensor) -> Tensor:
 def _reprojection_jacobians(Xj: Tensor, Gij: Tensor, intr: Intrinsics, eps: float = 1e-6, source: bool = True
                             ) -> tuple[Optional[Tensor], Tensor, Tensor, Tensor]:
     """Ji (None unless ``source``), Jj ``[E, h, w, 2, 6]``, Jd ``[E, h, w, 2]`` and Ad ``[E, 6, 6]`` of :func:`reproject` at ``Xj [E, h, w, 4]`` (camera-j
-    homogeneous points) in closed form: ``Jj = d pi / d X . [d I, -hat(P)]`` written out (as
+    homogeneous points) in closed form (the entries of :func:`_reprojection_jacobians_planar`, cell-major here):
+    ``Jj = d pi / d X . [d I, -hat(P)]`` written out (as
     :func:`project_homogeneous_jacobian` times :func:`action_jacobian_homogeneous`, which the tests compare it with),
     ``Ji = -Jj Ad(G_ij)`` as one matrix product per edge, ``Jd = d pi / d X . G_ij[:, 3]``."""
-    X, Y, Z, d = Xj.unbind(-1)
-    Zs = torch.where(Z.abs() < eps, torch.full_like(Z, eps), Z)
-    iz = 1.0 / Zs
-    x, y = X * iz, Y * iz
-    fx, fy = intr.fx, intr.fy
-    zero = torch.zeros_like(X)
-    ru = torch.stack([fx * d * iz, zero, -fx * x * d * iz, -fx * x * y, fx * (1 + x * x), -fx * y], -1)
-    rv = torch.stack([zero, fy * d * iz, -fy * y * d * iz, -fy * (1 + y * y), fy * x * y, fy * x], -1)
-    Jj = torch.stack([ru, rv], -2)  # [E, h, w, 2, 6]
-    E_ = Xj.shape[0]
-    Ad = se3.adjoint(Gij)  # [E, 6, 6]
+    E_, h, w, _ = Xj.shape
+    Jp, Jdp, Ad = _reprojection_jacobians_planar(Xj, Gij, intr, eps)  # the entries, written once
+    Jj = Jp.reshape(E_, 6, 2, h, w).permute(0, 3, 4, 2, 1).contiguous()  # [E, h, w, 2, 6]
+    Jd = Jdp.reshape(E_, 2, h, w).permute(0, 2, 3, 1).contiguous()  # [E, h, w, 2]
     Ji = -torch.bmm(Jj.reshape(E_, -1, 6), Ad).reshape(Jj.shape) if source else None
-    t = Gij[:, :3, 3]  # [E, 3]: d Xj / d d = G_ij[:, 3] (its 4th entry meets a zero column)
-    tx, ty, tz = (t[:, k, None, None] for k in range(3))
-    Jd = torch.stack([fx * iz * (tx - x * tz), fy * iz * (ty - y * tz)], -1)
     return Ji, Jj, Jd, Ad
 
 
