@@ -65,8 +65,8 @@ def main() -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="frontend.classical override for every variant")
     ap.add_argument("--weights", default=None, help="also run the DROID network from this droid.pth (or a checkpoint "
                     "of scripts/train_update.py)")
-    ap.add_argument("--net-steps", type=int, default=1, help="update calls per pair for the network, each from the "
-                    "previous targets (its recurrent iterations; default 1)")
+    ap.add_argument("--net-steps", type=int, default=1, help="update calls per pair for the network, on the same induced "
+                    "coords (its recurrent iterations without BA; default 1)")
     ap.add_argument("--device", default="cpu", help="torch device (cpu|cuda|auto)")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     ap.add_argument("--json", type=Path, default=None, help="write the rows as JSON here (atomically)")

@@ -72,12 +72,14 @@ def test_dynamic_cells_are_scored_by_their_weight_not_their_epe():
     assert with_masks.cells == without.cells - 8
 
 
-def test_steps_feed_the_previous_targets():
+def test_steps_repeat_the_induced_coords():
+    """Each of the ``steps`` calls gets the same induced coords (the operator's own state carries its estimate): a
+    DROID-style operator returns coords + delta, so feeding its target back as coords would add delta twice."""
     frames, P = _frames(), _poses()
     op = _Oracle(frames, P, np.zeros((6, 8), bool), w=1.0)
     evaluate_pairs(op, frames, P, INTR, [(0, 1)], "zero", steps=3)
     assert op.calls == 3
     T = torch.linalg.inv(torch.from_numpy(P[1])) @ torch.from_numpy(P[0])
     c, _ = cell_ground_truth(torch.from_numpy(frames[0].depth), INTR, T)
-    assert not torch.allclose(op.seen[0][0], c, atol=1e-3)  # the first call starts from the identity motion
-    assert torch.allclose(op.seen[1][0], c, atol=1e-5) and torch.allclose(op.seen[2][0], c, atol=1e-5)
+    assert not torch.allclose(op.seen[0][0], c, atol=1e-3)  # the first call starts from the identity motion ...
+    assert torch.equal(op.seen[1][0], op.seen[0][0]) and torch.equal(op.seen[2][0], op.seen[0][0])  # ... and so do all

@@ -46,6 +46,55 @@ def test_clip_stream_is_a_function_of_the_seed(cache):
         load_sequences(_cfg(cache, "data.val_seeds=[0]").data, "val")
 
 
+def test_flow_walk_draws_frames_whose_motion_is_in_range(cache):
+    """With flow_max > 0 each next clip frame moves from the current one by a mean induced flow in [flow_min,
+    flow_max] whenever some candidate does; the table itself is checked against a per-pixel reprojection."""
+    from dgslam.train.data import ClipDataset, load_sequences, sequence_flow_table
+
+    cfg = _cfg(cache)
+    entries = load_sequences(cfg.data, "train")
+    e = entries[0]
+    table = sequence_flow_table(e, 6)
+    # brute force for one pair: every cell centre back-projected with its sensor depth, moved, projected
+    i, g = 3, 5
+    fi = e.seq[i]
+    H, W = fi.depth.shape
+    intr = e.seq.intrinsics
+    P = np.asarray(e.seq.ground_truth.poses)
+    T = np.linalg.inv(P[i + g]) @ P[i]
+    flows = []
+    for r in range(H // 8):
+        for c in range(W // 8):
+            z = float(fi.depth[8 * r + 4, 8 * c + 4])
+            if z <= 0:
+                continue
+            u, v = 8 * c + 3.5, 8 * r + 3.5
+            X = np.array([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z])
+            Y = T[:3, :3] @ X + T[:3, 3]
+            pu, pv = intr.fx * Y[0] / Y[2] + intr.cx, intr.fy * Y[1] / Y[2] + intr.cy
+            if Y[2] > 0.1 and 0 <= pu <= W - 1 and 0 <= pv <= H - 1:
+                flows.append(np.hypot(pu - u, pv - v))
+    assert table[i, g - 1] == pytest.approx(np.mean(flows), rel=1e-4)
+    assert np.isnan(table[len(e.seq) - 1]).all()
+    lo, hi = float(np.nanquantile(table, 0.4)), float(np.nanquantile(table, 0.8))
+    ds = ClipDataset(entries, 4, 6, 12, seed=0, flow_min=lo, flow_max=hi)
+    ds2 = ClipDataset(entries, 4, 6, 12, seed=0, flow_min=lo, flow_max=hi)
+    in_range = 0
+    for k in range(12):
+        s, ids = ds.draw(k)
+        assert np.array_equal(ids, ds2.draw(k)[1])
+        assert np.all(np.diff(ids) >= 1) and np.all(np.diff(ids) <= 6)
+        for a, b in zip(ids[:-1], ids[1:]):
+            row = table[a]
+            f = row[b - a - 1]
+            if np.any((row >= lo) & (row <= hi)):
+                assert lo <= f <= hi
+                in_range += 1
+    assert in_range > 0
+    with pytest.raises(ValueError, match="flow_min"):
+        ClipDataset(entries, 4, 6, 2, flow_min=3.0, flow_max=1.0)
+
+
 def test_dense_ba_gradients_match_finite_differences():
     from dgslam.frontend.ba import BAParams, dense_ba
     from dgslam.geometry import se3

@@ -1,5 +1,7 @@
 # A small update operator trained on this project's dynamic presets on a 2-core CPU (hours): 160x120 frames (a
 # 20x15 grid), a network of about a tenth of droid.pth's parameters, four presets x four seeds, two held-out seeds.
+# Clips are flow walks (data.flow_min/flow_max: DROID's 8-96 px at 512 wide, scaled to 160 and capped by what the
+# 150-frame presets reach): consecutive frames of the presets move ~0.5 px, and gap-sampled clips taught no motion.
 #   python scripts/train_update.py configs/train/cpu_small.yaml --out output/train_cpu_small
 seed: 0
 threads: 2
@@ -14,7 +16,9 @@ data:
   frames: 150
   size: [160, 120]
   clip_len: 5
-  max_gap: 3
+  max_gap: 40
+  flow_min: 3.0
+  flow_max: 24.0
 model:
   base_dim: 16
   feature_dim: 64

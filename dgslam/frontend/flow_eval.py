@@ -134,8 +134,10 @@ def evaluate_pairs(
     Each pair is asked as the two edges (i->j, j->i) of one update call on a fresh cache.
     ``on_pair(done, total)``, if given, is called after each pair (for a progress bar).
     ``dynamic``: frame index -> ``[H, W]`` bool ground-truth mask of moving objects (module docstring), or None.
-    ``steps``: update calls per pair, each from the previous call's targets (a recurrent operator's iterations, as
-    the front end's rounds give it, without the BA in between); 1 = one call from the induced coords.
+    ``steps``: update calls per pair on the same induced coords (a recurrent operator's iterations without the BA in
+    between: its hidden state and last target carry the estimate, as in the front end's rounds when the poses do not
+    move); 1 = one call. Feeding the previous target back as the induced coords instead would count a DROID-style
+    operator's correction twice (its target is ``coords + delta``): measured, the error then grows with every step.
     """
     errs, wts, trusted, init_errs, ph_flow, ph_gt, dyn_w = [], [], [], [], [], [], []
     seconds = 0.0
@@ -164,7 +166,7 @@ def evaluate_pairs(
         t0 = time.perf_counter()
         rev = op.update(torch.tensor([i, j]), torch.tensor([j, i]), coords, valid)
         for _ in range(steps - 1):
-            rev = op.update(torch.tensor([i, j]), torch.tensor([j, i]), rev.target, torch.ones_like(valid))
+            rev = op.update(torch.tensor([i, j]), torch.tensor([j, i]), coords, valid)
         seconds += time.perf_counter() - t0
         grays = {k: torch.from_numpy(frames[k].rgb).float() @ torch.tensor([0.299, 0.587, 0.114]) * 255.0 for k in (i, j)}
         for e, (a, b) in enumerate(((i, j), (j, i))):

@@ -3,7 +3,12 @@
 Sequences come from the project's synthetic generator (presets and seeds named in the config, generated once into
 ``cache_dir`` at ``size``; the generator's default sensor is the realistic one) and from any TUM-layout folder with
 ground truth (static scenes: no dynamic pixels). A clip is ``clip_len`` frames ``gap`` apart (``gap`` drawn in
-``[1, max_gap]``); item ``k`` of a :class:`ClipDataset` is drawn by a generator seeded with ``(seed, k)``, so the
+``[1, max_gap]``), or, with ``flow_max > 0``, a walk forward through the sequence as DROID samples its clips: each
+next frame is drawn among the following ``max_gap`` frames whose mean camera-induced flow from the current one (over
+the 1/8 grid's cell centres with sensor depth, working-resolution pixels) lies in ``[flow_min, flow_max]`` (the
+nearest to that range when none does). The flow walk is what makes the clips move enough to learn correspondence
+from: consecutive frames of the synthetic presets move by well under a grid cell, and a network trained on such clips
+learns to predict no motion (measured: BENCHMARKS.md, "Why the first trained models predicted no motion"). Item ``k`` of a :class:`ClipDataset` is drawn by a generator seeded with ``(seed, k)``, so the
 same config gives the same clips in the same order on any machine and with any number of DataLoader workers (the
 training step ``s`` reads item ``s``: resuming at step ``s`` continues the same stream).
 
@@ -33,7 +38,9 @@ class TrainDataConfig:
     tum: list[str] = field(default_factory=list)  # TUM-layout folders with ground truth (static scenes) added to the training set
     tum_camera: str = ""  # their camera (fr1|fr2|fr3|FX,FY,CX,CY); "" = from the folder name
     clip_len: int = 7  # frames per clip (DROID: 7)
-    max_gap: int = 3  # frames between consecutive clip frames, drawn in [1, max_gap]
+    max_gap: int = 3  # frames between consecutive clip frames, drawn in [1, max_gap] (with flow_max > 0: the farthest candidate)
+    flow_min: float = 0.0  # with flow_max > 0: least mean induced flow (working-res px) between consecutive clip frames
+    flow_max: float = 0.0  # most mean induced flow (working-res px) between consecutive clip frames; 0 = gap sampling
     cache_dir: str = "~/.cache/dgslam"  # where generated sequences are kept
 
 
@@ -110,11 +117,16 @@ class ClipDataset(torch.utils.data.Dataset):
     ``frames [N]`` sequence indices, ``sequence`` (index into ``entries``).
     """
 
-    def __init__(self, entries: list[SeqEntry], clip_len: int, max_gap: int, length: int, seed: int = 0):
+    def __init__(self, entries: list[SeqEntry], clip_len: int, max_gap: int, length: int, seed: int = 0,
+                 flow_min: float = 0.0, flow_max: float = 0.0):
         self.entries, self.clip_len, self.max_gap, self.length, self.seed = entries, clip_len, max_gap, length, seed
+        self.flow_min, self.flow_max = float(flow_min), float(flow_max)
+        if self.flow_max > 0 and self.flow_min > self.flow_max:
+            raise ValueError(f"train data: flow_min {flow_min} is above flow_max {flow_max}")
         for e in entries:
             if len(e.seq) < clip_len:
                 raise ValueError(f"train data: {e.name} has {len(e.seq)} frames, fewer than clip_len {clip_len}")
+        self.flows = [sequence_flow_table(e, max_gap) for e in entries] if self.flow_max > 0 else None
 
     def __len__(self) -> int:
         return self.length
@@ -122,6 +134,8 @@ class ClipDataset(torch.utils.data.Dataset):
     def draw(self, k: int) -> tuple[int, np.ndarray]:
         """(sequence index, frame indices) of item ``k``: frames with ground truth only."""
         rng = np.random.default_rng([self.seed, k])
+        if self.flows is not None:
+            return self._walk(rng, k)
         for _ in range(100):
             s = int(rng.integers(len(self.entries)))
             e = self.entries[s]
@@ -134,6 +148,31 @@ class ClipDataset(torch.utils.data.Dataset):
             ids = start + gap * np.arange(self.clip_len)
             if e.valid[ids].all():
                 return s, ids
+        raise ValueError(f"train data: no clip of {self.clip_len} frames with ground truth found (item {k})")
+
+    def _walk(self, rng: np.random.Generator, k: int) -> tuple[int, np.ndarray]:
+        for _ in range(100):
+            s = int(rng.integers(len(self.entries)))
+            e, table = self.entries[s], self.flows[s]
+            n = len(e.seq)
+            start = int(rng.integers(0, n - self.clip_len + 1))
+            if not e.valid[start]:
+                continue
+            ids = [start]
+            while len(ids) < self.clip_len:
+                row = table[ids[-1]]  # [max_gap] flow to the frames 1..max_gap ahead (nan: none or no pose)
+                ok = np.isfinite(row)
+                if not ok.any():
+                    break
+                inside = ok & (row >= self.flow_min) & (row <= self.flow_max)
+                if inside.any():
+                    g = int(rng.choice(np.flatnonzero(inside))) + 1
+                else:  # none in range: the nearest to it
+                    dist = np.where(ok, np.maximum(self.flow_min - row, row - self.flow_max), np.inf)
+                    g = int(np.argmin(dist)) + 1
+                ids.append(ids[-1] + g)
+            if len(ids) == self.clip_len:
+                return s, np.asarray(ids)
         raise ValueError(f"train data: no clip of {self.clip_len} frames with ground truth found (item {k})")
 
     def __getitem__(self, k: int) -> dict:
@@ -157,6 +196,46 @@ class ClipDataset(torch.utils.data.Dataset):
                 "poses": torch.from_numpy(np.asarray(e.seq.ground_truth.poses)[ids]).double(),
                 "dynamic": torch.stack(dyns), "intrinsics": torch.tensor([intr.fx, intr.fy, intr.cx, intr.cy]),
                 "frames": torch.from_numpy(ids), "sequence": s}
+
+
+def sequence_flow_table(e: SeqEntry, max_gap: int, min_depth: float = 0.1) -> np.ndarray:
+    """``[n, max_gap]`` mean camera-induced flow (working-res px) from frame ``i`` to ``i + g`` (column ``g - 1``) over
+    frame i's 1/8-grid cell centres with sensor depth that land in front of camera ``i + g`` and inside its image
+    (ground-truth poses; moving objects counted as static: a sampling statistic, not a target); nan past the end,
+    where a pose is missing or where no cell lands."""
+    n = len(e.seq)
+    poses = np.asarray(e.seq.ground_truth.poses, dtype=np.float64)
+    out = np.full((n, max_gap), np.nan)
+    intr = e.seq.intrinsics
+    for i in range(n):
+        if not e.valid[i]:
+            continue
+        depth = np.asarray(e.seq[i].depth, dtype=np.float64)
+        H, W = depth.shape
+        cv, cu = np.meshgrid(np.arange(H // 8) * 8 + 4, np.arange(W // 8) * 8 + 4, indexing="ij")
+        z = depth[cv, cu].reshape(-1)
+        u, v = cu.reshape(-1) - 0.5, cv.reshape(-1) - 0.5  # the cell centre 8k + 3.5 takes pixel 8k + 4's depth
+        keep = z > 0
+        if not keep.any():
+            continue
+        u, v, z = u[keep], v[keep], z[keep]
+        X = np.stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z], -1)  # [P, 3] camera i
+        js = np.arange(i + 1, min(n, i + max_gap + 1))
+        js = js[e.valid[js]]
+        if js.size == 0:
+            continue
+        T = np.linalg.inv(poses[js]) @ poses[i]  # [G, 4, 4] camera i -> camera j
+        Y = X[None] @ np.swapaxes(T[:, :3, :3], 1, 2) + T[:, None, :3, 3]  # [G, P, 3]
+        zj = Y[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            pu = intr.fx * Y[..., 0] / zj + intr.cx
+            pv = intr.fy * Y[..., 1] / zj + intr.cy
+        ok = (zj > min_depth) & (pu >= 0) & (pu <= W - 1) & (pv >= 0) & (pv <= H - 1)
+        f = np.hypot(pu - u, pv - v)
+        cnt = ok.sum(1)
+        mean = np.where(ok, f, 0.0).sum(1) / np.maximum(cnt, 1)
+        out[i, js - i - 1] = np.where(cnt > 0, mean, np.nan)
+    return out
 
 
 class StepSampler(torch.utils.data.Sampler):

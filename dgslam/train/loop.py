@@ -35,8 +35,9 @@ from dgslam.utils.io import atomic_path
 log = logging.getLogger("dgslam.train")
 
 TRAIN_COLUMNS = ["step", "lr", "loss", "flow", "residual", "pose", "weight", "confidence", "epe", "trans_err_m", "rot_err_deg",
-                 "weight_static", "weight_dynamic", "valid_fraction", "s_per_step"]
-VAL_COLUMNS = ["step", "loss", "epe", "trans_err_m", "rot_err_deg", "weight_static", "weight_dynamic", "ate_cm"]
+                 "weight_static", "weight_dynamic", "valid_fraction", "s_per_step", "epe_zero"]
+VAL_COLUMNS = ["step", "loss", "epe", "trans_err_m", "rot_err_deg", "weight_static", "weight_dynamic", "ate_cm",
+               "epe_zero"]
 
 
 RESUME_FREE_KEYS = ("workers", "threads", "tensorboard", "device")  # may change between a run and its resume
@@ -81,7 +82,12 @@ def clip_ate_cm(un, clip: dict) -> float:
 class _Csv:
     def __init__(self, path: Path, columns: list[str], resume: bool):
         self.path, self.columns = path, columns
-        if not resume or not path.is_file():
+        if resume and path.is_file():  # a run started by an older version keeps its own columns
+            with open(path, newline="") as f:
+                header = next(csv.reader(f), None)
+            if header:
+                self.columns = header
+        else:
             with open(path, "w", newline="") as f:
                 csv.writer(f).writerow(columns)
 
@@ -153,10 +159,11 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike, resume: bool = False, pr
         step = int(state["step"])
         torch.set_rng_state(state["rng"])
         log.info("resumed from %s at step %d", out / "last.pth", step)
-    train_ds = ClipDataset(load_sequences(cfg.data, "train"), cfg.data.clip_len, cfg.data.max_gap, cfg.optim.steps,
-                           cfg.seed)
-    val_ds = ClipDataset(load_sequences(cfg.data, "val"), cfg.data.clip_len, cfg.data.max_gap, cfg.val_clips,
-                         cfg.seed + 1_000_003)
+    d = cfg.data
+    train_ds = ClipDataset(load_sequences(d, "train"), d.clip_len, d.max_gap, cfg.optim.steps, cfg.seed,
+                           d.flow_min, d.flow_max)
+    val_ds = ClipDataset(load_sequences(d, "val"), d.clip_len, d.max_gap, cfg.val_clips, cfg.seed + 1_000_003,
+                         d.flow_min, d.flow_max)
     tlog = _Csv(out / "train_log.csv", TRAIN_COLUMNS, resume)
     vlog = _Csv(out / "val_log.csv", VAL_COLUMNS, resume)
     tb = _tensorboard(out) if cfg.tensorboard else None

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import torch
 
 from dgslam.geometry import se3
+from dgslam.geometry.projective import cell_grid
 from dgslam.train.ground_truth import grid_flow
 from dgslam.train.unroll import Unrolled
 
@@ -111,8 +112,11 @@ def training_loss(un: Unrolled, tg: Targets, cfg: LossConfig) -> tuple[Tensor, d
         te, re = pose_errors(un.poses[-1], un.ii, un.jj, tg.rel)
         wl_last = un.weights[-1].mean(-1)
         epe = _mean((un.targets[-1].double() - tg.coords.double()).norm(dim=-1), valid)
+        h, w = tg.coords.shape[1:3]
+        grid = cell_grid(h, w, torch.float64, tg.coords.device)
+        epe_zero = _mean((grid - tg.coords.double()).norm(dim=-1), valid)  # predicting no motion: the bar to beat
     parts.update(
-        loss=float(total.detach()), epe=float(epe),
+        loss=float(total.detach()), epe=float(epe), epe_zero=float(epe_zero),
         trans_err_m=float(te.mean()), rot_err_deg=float(re.mean()) * 57.29577951308232,
         weight_static=float(_mean(wl_last, valid)),
         weight_dynamic=float(_mean(wl_last, tg.dynamic)) if tg.dynamic.any() else float("nan"),
