@@ -95,6 +95,45 @@ def test_flow_walk_draws_frames_whose_motion_is_in_range(cache):
         ClipDataset(entries, 4, 6, 2, flow_min=3.0, flow_max=1.0)
 
 
+def test_match_loss_is_the_cross_entropy_at_the_true_cell():
+    """The match term against a brute-force log-softmax: features of frame j are frame i's moved one cell right, so
+    with peaked features every valid cell's correlation row peaks at its true cell; gradients reach the features."""
+    from dgslam.frontend.network.corr import CorrPyramid
+    from dgslam.geometry.projective import cell_grid
+    from dgslam.train.losses import Targets, _match_loss
+    from dgslam.train.unroll import Unrolled
+
+    torch.manual_seed(0)
+    h, w, C = 3, 4, 16
+    fi = torch.randn(1, C, h, w) * 6
+    fj = torch.roll(fi, 1, dims=3).clone()  # cell (x, y) of i is cell (x + 1, y) of j (wrapping)
+    fi.requires_grad_(True)
+    corr = CorrPyramid(fi, fj, 1, 1).levels[0].reshape(1, h * w, h * w)
+    coords = cell_grid(h, w)[None] + torch.tensor([1.0, 0.0])
+    valid = torch.ones(1, h, w, dtype=torch.bool)
+    valid[0, 0, 0] = False
+    tg = Targets(coords, valid, torch.zeros_like(valid), torch.eye(4)[None])
+    un = Unrolled(torch.tensor([0]), torch.tensor([1]), None, [], [], [], [], [], corr=corr)
+    ce, acc = _match_loss(un, tg, temperature=2.0)
+    # brute force over the cells whose true cell is inside (x + 1 < w) and valid
+    F_i = fi.detach()[0].reshape(C, -1).T.double() / 4
+    F_j = fj[0].reshape(C, -1).T.double() / 4
+    terms = []
+    for y in range(h):
+        for x in range(w):
+            if x + 1 < w and bool(valid[0, y, x]):
+                row = (F_i[y * w + x] @ F_j.T) / 2.0
+                terms.append(-(row[y * w + x + 1] - torch.logsumexp(row, 0)))
+    assert float(ce.detach()) == pytest.approx(float(torch.stack(terms).mean()), rel=1e-5)
+    assert acc == 1.0
+    ce.backward()
+    assert fi.grad is not None and float(fi.grad.abs().sum()) > 0
+    # with frame j's features unrelated, the peaks are rarely the true cells
+    corr2 = CorrPyramid(fi.detach(), torch.randn(1, C, h, w) * 6, 1, 1).levels[0].reshape(1, h * w, h * w)
+    un2 = Unrolled(un.ii, un.jj, None, [], [], [], [], [], corr=corr2)
+    assert _match_loss(un2, tg, 2.0)[1] < 0.5
+
+
 def test_dense_ba_gradients_match_finite_differences():
     from dgslam.frontend.ba import BAParams, dense_ba
     from dgslam.geometry import se3

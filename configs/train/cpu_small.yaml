@@ -31,6 +31,8 @@ unroll:
   iters: 6
   ba_iters: 2
   edge_radius: 2
+loss:
+  match: 1.0  # the correlation volume trained at the true cell (dgslam/train/losses.py): without it no correspondence was learnt
 optim:
   steps: 3000
   lr: 5.0e-4

@@ -14,11 +14,15 @@ data:
   frames: 300
   size: [320, 240]
   clip_len: 7
-  max_gap: 3
+  max_gap: 60  # flow walk (data.flow_min/flow_max): DROID's 8-96 px at 512 wide, scaled to 320 and capped by what 300 frames reach
+  flow_min: 5.0
+  flow_max: 48.0
 unroll:
   iters: 12
   ba_iters: 2
   edge_radius: 3
+loss:
+  match: 1.0  # the correlation volume trained at the true cell (dgslam/train/losses.py): without it no correspondence was learnt
 optim:
   steps: 50000
   lr: 2.5e-4

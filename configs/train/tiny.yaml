@@ -28,6 +28,8 @@ unroll:
   iters: 3
   ba_iters: 1
   edge_radius: 2
+loss:
+  match: 1.0  # the correlation volume trained at the true cell (dgslam/train/losses.py): without it no correspondence was learnt
 optim:
   steps: 40
   lr: 1.0e-3

@@ -35,9 +35,9 @@ from dgslam.utils.io import atomic_path
 log = logging.getLogger("dgslam.train")
 
 TRAIN_COLUMNS = ["step", "lr", "loss", "flow", "residual", "pose", "weight", "confidence", "epe", "trans_err_m", "rot_err_deg",
-                 "weight_static", "weight_dynamic", "valid_fraction", "s_per_step", "epe_zero"]
+                 "weight_static", "weight_dynamic", "valid_fraction", "s_per_step", "epe_zero", "match", "match_acc"]
 VAL_COLUMNS = ["step", "loss", "epe", "trans_err_m", "rot_err_deg", "weight_static", "weight_dynamic", "ate_cm",
-               "epe_zero"]
+               "epe_zero", "match", "match_acc"]
 
 
 RESUME_FREE_KEYS = ("workers", "threads", "tensorboard", "device")  # may change between a run and its resume

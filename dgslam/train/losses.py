@@ -15,11 +15,18 @@ With iteration ``k`` of ``K`` weighted ``gamma^(K - 1 - k)`` (later iterations c
   bias is the cheapest way to silence dynamic cells early in training), which starves the BA; measured in
   ``configs/train/tiny.yaml`` runs: static confidence 0.006 after 40 steps without it.
 
+* **match** (not in DROID): cross-entropy of each valid static cell's row of the level-0 correlation volume
+  (divided by ``match_temperature``) against the cell its ground truth lands in, once per clip. It trains the
+  feature encoder to make the correlation peak at the true match directly, instead of only through the GRU; without
+  it the small networks trained here learnt no correspondence in 3,000 CPU steps (their EPE stayed at the
+  zero-motion EPE; BENCHMARKS.md, "Why the first trained models predicted no motion").
+
 Each term's weight is a config key (:class:`LossConfig`).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import torch
 
@@ -42,6 +49,8 @@ class LossConfig:
     confidence: float = 0.1  # weight of the static-confidence loss (-log(w) on valid static cells with a right target)
     confidence_px: float = 1.0  # grid px: a target this close to the ground truth counts as right
     occlusion_tol: float = 0.05  # relative depth difference of the ground truth's occlusion test
+    match: float = 0.0  # weight of the match loss (cross-entropy of the correlation volume at the true cell); 0 = off (DROID)
+    match_temperature: float = 1.0  # the correlation values (feature dot products / 16) are divided by this in the match loss
 
 
 @dataclass
@@ -86,6 +95,22 @@ def pose_errors(un_poses: Tensor, ii: Tensor, jj: Tensor, rel_gt: Tensor) -> tup
     return xi[:, :3].norm(dim=-1), xi[:, 3:].norm(dim=-1)
 
 
+def _match_loss(un: Unrolled, tg: Targets, temperature: float) -> tuple[Optional[Tensor], float]:
+    """(cross-entropy over the valid static cells whose ground truth lands inside frame j, fraction of them whose
+    correlation row peaks at that cell); (None, nan) when no cell qualifies."""
+    E, h, w = tg.valid.shape
+    cell = tg.coords.round().long()
+    inside = (cell[..., 0] >= 0) & (cell[..., 0] < w) & (cell[..., 1] >= 0) & (cell[..., 1] < h)
+    m = (tg.valid & inside).reshape(-1)
+    if not bool(m.any()):
+        return None, float("nan")
+    target = (cell[..., 1] * w + cell[..., 0]).reshape(-1)[m]
+    logits = un.corr.reshape(E * h * w, h * w)[m].float() / temperature
+    ce = torch.nn.functional.cross_entropy(logits, target)
+    acc = float((logits.detach().argmax(-1) == target).float().mean())
+    return ce, acc
+
+
 def training_loss(un: Unrolled, tg: Targets, cfg: LossConfig) -> tuple[Tensor, dict]:
     """Total loss and its terms (floats, the last iteration's EPE and pose errors too)."""
     K = len(un.targets)
@@ -108,6 +133,11 @@ def training_loss(un: Unrolled, tg: Targets, cfg: LossConfig) -> tuple[Tensor, d
         total = total + g * (cfg.flow * fl + cfg.residual * rs + cfg.pose * po + cfg.weight * wl + cfg.confidence * cf)
         for name, v in (("flow", fl), ("residual", rs), ("pose", po), ("weight", wl), ("confidence", cf)):
             parts[name] += g * float(v.detach())
+    match, match_acc = _match_loss(un, tg, cfg.match_temperature) if un.corr is not None else (None, float("nan"))
+    if match is not None and cfg.match > 0:
+        total = total + cfg.match * match.double()
+    parts["match"] = float(match.detach()) if match is not None else float("nan")
+    parts["match_acc"] = match_acc
     with torch.no_grad():  # the logged summaries
         te, re = pose_errors(un.poses[-1], un.ii, un.jj, tg.rel)
         wl_last = un.weights[-1].mean(-1)

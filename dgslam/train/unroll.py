@@ -11,6 +11,7 @@ depths of every iteration back through the BA into the targets, weights and damp
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import torch
 
@@ -35,7 +36,7 @@ class UnrollConfig:
 @dataclass
 class Unrolled:
     """Per iteration: targets / weights ``[E, h, w, 2]``, coords after BA ``[E, h, w, 2]``, poses ``[N, 4, 4]``
-    world-to-camera, disps ``[N, h, w]``; the edges and the grid intrinsics."""
+    world-to-camera, disps ``[N, h, w]``; the edges and the grid intrinsics; the level-0 correlation volume."""
 
     ii: Tensor
     jj: Tensor
@@ -45,6 +46,7 @@ class Unrolled:
     coords: list[Tensor]
     poses: list[Tensor]
     disps: list[Tensor]
+    corr: Optional[Tensor] = None  # [E, h*w, h*w] all-pairs correlation of the edges' feature maps (the match loss)
 
 
 def clip_edges(n: int, radius: int, device=None) -> tuple[Tensor, Tensor]:
@@ -96,7 +98,7 @@ def unroll(net, clip: dict, cfg: UnrollConfig, device: torch.device, amp: bool =
     grid = cell_grid(h, w, torch.float32, device)
     coords0 = grid.expand(len(ii), h, w, 2)
     target = coords0.clone()
-    out = Unrolled(ii, jj, gintr, [], [], [], [], [])
+    out = Unrolled(ii, jj, gintr, [], [], [], [], [], corr=pyr.levels[0].reshape(len(ii), h * w, h * w))
     for _ in range(cfg.iters):
         poses, disps = poses.detach(), disps.detach()
         coords = reproject(poses, disps, gintr, ii, jj, min_depth=cfg.min_depth).coords.float()
