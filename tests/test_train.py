@@ -95,6 +95,46 @@ def test_flow_walk_draws_frames_whose_motion_is_in_range(cache):
         ClipDataset(entries, 4, 6, 2, flow_min=3.0, flow_max=1.0)
 
 
+def test_near_truth_starts_leave_the_clip_stream_alone(cache):
+    """``start_near_truth`` moves where the unroll starts, not which clips are drawn: 0 starts every frame at frame
+    0's pose; 1 starts frame 0 exact and the others off the truth by twists of about ``start_noise_*``."""
+    from dgslam.geometry import se3
+    from dgslam.train.data import ClipDataset, load_sequences
+
+    entries = load_sequences(_cfg(cache).data, "train")
+    plain = ClipDataset(entries, 4, 2, 24, seed=3)
+    near = ClipDataset(entries, 4, 2, 24, seed=3, start_near_truth=1.0, start_noise_m=0.05, start_noise_deg=2.0)
+    half = ClipDataset(entries, 4, 2, 24, seed=3, start_near_truth=0.5)
+    t_err, r_err, n_near = [], [], 0
+    for k in range(24):
+        a, b, c = plain[k], near[k], half[k]
+        assert torch.equal(a["frames"], b["frames"]) and torch.equal(a["frames"], c["frames"])
+        assert torch.equal(a["start_poses"], a["poses"][:1].expand(4, 4, 4))
+        assert torch.equal(b["start_poses"][0], b["poses"][0])
+        xi = se3.se3_log(torch.linalg.inv(b["poses"][1:]) @ b["start_poses"][1:])
+        t_err.append(xi[:, :3])
+        r_err.append(xi[:, 3:])
+        n_near += int(not torch.equal(c["start_poses"], c["poses"][:1].expand(4, 4, 4)))
+        assert torch.equal(near[k]["start_poses"], b["start_poses"])  # deterministic
+    t, r = torch.cat(t_err), torch.cat(r_err)
+    assert float(t.std()) == pytest.approx(0.05, rel=0.3) and float(r.std()) == pytest.approx(np.deg2rad(2.0), rel=0.3)
+    assert 4 <= n_near <= 20  # about half of 24
+
+
+def test_resume_accepts_keys_added_since_at_their_defaults():
+    from dgslam.config import to_dict
+    from dgslam.train.loop import _differences
+
+    new = to_dict(TrainConfig())
+    old = to_dict(TrainConfig())
+    del old["data"]["start_near_truth"], old["loss"]["match"]
+    assert _differences(old, new, new) == []
+    changed = to_dict(TrainConfig())
+    changed["loss"]["match"] = 1.0
+    changed["optim"]["steps"] = 5
+    assert _differences(old, changed, new) == ["loss.match", "optim.steps"]
+
+
 def test_match_loss_is_the_cross_entropy_at_the_true_cell():
     """The match term against a brute-force log-softmax: features of frame j are frame i's moved one cell right, so
     with peaked features every valid cell's correlation row peaks at its true cell; gradients reach the features."""

@@ -26,6 +26,8 @@ import torch
 
 log = logging.getLogger("dgslam.train")
 
+Tensor = torch.Tensor
+
 
 @dataclass
 class TrainDataConfig:
@@ -41,6 +43,9 @@ class TrainDataConfig:
     max_gap: int = 3  # frames between consecutive clip frames, drawn in [1, max_gap] (with flow_max > 0: the farthest candidate)
     flow_min: float = 0.0  # with flow_max > 0: least mean induced flow (working-res px) between consecutive clip frames
     flow_max: float = 0.0  # most mean induced flow (working-res px) between consecutive clip frames; 0 = gap sampling
+    start_near_truth: float = 0.0  # fraction of clips whose poses start at the ground truth perturbed (start_noise_*) instead of all at frame 0's pose (no motion known): the front end's new edges start from nearly right poses
+    start_noise_m: float = 0.02  # metres; per-axis standard deviation of a near-truth start's translation error (frames after the first)
+    start_noise_deg: float = 1.0  # degrees; per-axis standard deviation of a near-truth start's rotation error
     cache_dir: str = "~/.cache/dgslam"  # where generated sequences are kept
 
 
@@ -113,13 +118,16 @@ class ClipDataset(torch.utils.data.Dataset):
     """``length`` clips drawn deterministically from ``entries`` (see the module docstring).
 
     Item: ``images [N, 3, H, W]`` float32 in [0, 1], ``depths [N, H, W]`` metres (0 = none), ``poses [N, 4, 4]``
-    float64 camera-to-world (ground truth), ``dynamic [N, H, W]`` bool, ``intrinsics [4]`` (fx, fy, cx, cy),
+    float64 camera-to-world (ground truth), ``start_poses [N, 4, 4]`` where the unroll starts (:meth:`start`),
+    ``dynamic [N, H, W]`` bool, ``intrinsics [4]`` (fx, fy, cx, cy),
     ``frames [N]`` sequence indices, ``sequence`` (index into ``entries``).
     """
 
     def __init__(self, entries: list[SeqEntry], clip_len: int, max_gap: int, length: int, seed: int = 0,
-                 flow_min: float = 0.0, flow_max: float = 0.0):
+                 flow_min: float = 0.0, flow_max: float = 0.0, start_near_truth: float = 0.0,
+                 start_noise_m: float = 0.02, start_noise_deg: float = 1.0):
         self.entries, self.clip_len, self.max_gap, self.length, self.seed = entries, clip_len, max_gap, length, seed
+        self.start_near_truth, self.start_noise_m, self.start_noise_deg = start_near_truth, start_noise_m, start_noise_deg
         self.flow_min, self.flow_max = float(flow_min), float(flow_max)
         if self.flow_max > 0 and self.flow_min > self.flow_max:
             raise ValueError(f"train data: flow_min {flow_min} is above flow_max {flow_max}")
@@ -149,6 +157,21 @@ class ClipDataset(torch.utils.data.Dataset):
             if e.valid[ids].all():
                 return s, ids
         raise ValueError(f"train data: no clip of {self.clip_len} frames with ground truth found (item {k})")
+
+    def start(self, k: int, poses: Tensor) -> Tensor:
+        """Camera-to-world poses ``[N, 4, 4]`` the unroll of item ``k`` starts from: every frame at frame 0's pose, or
+        (a ``start_near_truth`` fraction of items) the ground truth with frames after the first perturbed by a
+        random twist (``start_noise_m`` per axis, ``start_noise_deg`` per axis, in the camera frame). Its own
+        generator, so the option leaves the clip stream unchanged."""
+        from dgslam.geometry.se3 import se3_exp
+
+        rng = np.random.default_rng([self.seed, k, 1])
+        if self.start_near_truth <= 0 or rng.random() >= self.start_near_truth:
+            return poses[:1].repeat(len(poses), 1, 1)
+        xi = np.concatenate([rng.normal(0.0, self.start_noise_m, (len(poses), 3)),
+                             rng.normal(0.0, np.deg2rad(self.start_noise_deg), (len(poses), 3))], 1)
+        xi[0] = 0.0
+        return poses @ se3_exp(torch.from_numpy(xi))
 
     def _walk(self, rng: np.random.Generator, k: int) -> tuple[int, np.ndarray]:
         for _ in range(100):
@@ -192,8 +215,9 @@ class ClipDataset(torch.utils.data.Dataset):
             else:
                 dyns.append(torch.zeros(H8, W8, dtype=torch.bool))
         intr = e.seq.intrinsics
-        return {"images": torch.stack(imgs), "depths": torch.stack(deps),
-                "poses": torch.from_numpy(np.asarray(e.seq.ground_truth.poses)[ids]).double(),
+        poses = torch.from_numpy(np.asarray(e.seq.ground_truth.poses)[ids]).double()
+        return {"images": torch.stack(imgs), "depths": torch.stack(deps), "poses": poses,
+                "start_poses": self.start(int(k), poses),
                 "dynamic": torch.stack(dyns), "intrinsics": torch.tensor([intr.fx, intr.fy, intr.cx, intr.cy]),
                 "frames": torch.from_numpy(ids), "sequence": s}
 

@@ -133,7 +133,7 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike, resume: bool = False, pr
         if not p.is_file():
             raise TrainError(f"--resume: no checkpoint in {out} (last.pth)")
         state = torch.load(p, map_location="cpu", weights_only=False)
-        diff = _differences(state["config"], to_dict(cfg))
+        diff = _differences(state["config"], to_dict(cfg), to_dict(TrainConfig()))
         if diff:
             raise TrainError(f"--resume: {p} was trained with another config; keys that differ: {diff}")
     elif (out / "last.pth").is_file():
@@ -160,10 +160,11 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike, resume: bool = False, pr
         torch.set_rng_state(state["rng"])
         log.info("resumed from %s at step %d", out / "last.pth", step)
     d = cfg.data
+    start = (d.start_near_truth, d.start_noise_m, d.start_noise_deg)
     train_ds = ClipDataset(load_sequences(d, "train"), d.clip_len, d.max_gap, cfg.optim.steps, cfg.seed,
-                           d.flow_min, d.flow_max)
+                           d.flow_min, d.flow_max, *start)
     val_ds = ClipDataset(load_sequences(d, "val"), d.clip_len, d.max_gap, cfg.val_clips, cfg.seed + 1_000_003,
-                         d.flow_min, d.flow_max)
+                         d.flow_min, d.flow_max, *start)
     tlog = _Csv(out / "train_log.csv", TRAIN_COLUMNS, resume)
     vlog = _Csv(out / "val_log.csv", VAL_COLUMNS, resume)
     tb = _tensorboard(out) if cfg.tensorboard else None
@@ -252,12 +253,18 @@ def _tensorboard(out: Path):
     return SummaryWriter(str(out / "tensorboard"))
 
 
-def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+def _differences(a: dict, b: dict, defaults: Optional[dict] = None, prefix: str = "") -> list[str]:
+    """Keys whose values differ between the stored config ``a`` and ``b``; a key missing from ``a`` (added to the
+    config after that run started) counts as equal when ``b`` holds its default (``defaults``)."""
     keys = []
+    defaults = defaults or {}
     for k in sorted(set(a) | set(b)):
         va, vb = a.get(k), b.get(k)
+        if k not in a and k in defaults and vb == defaults[k]:
+            continue
         if isinstance(va, dict) and isinstance(vb, dict):
-            keys += _differences(va, vb, f"{prefix}{k}.")
+            dk = defaults.get(k) if isinstance(defaults.get(k), dict) else {}
+            keys += _differences(va, vb, dk, f"{prefix}{k}.")
         elif va != vb and (prefix or k not in RESUME_FREE_KEYS):
             keys.append(f"{prefix}{k}")
     return keys

@@ -133,7 +133,8 @@ def training_loss(un: Unrolled, tg: Targets, cfg: LossConfig) -> tuple[Tensor, d
         total = total + g * (cfg.flow * fl + cfg.residual * rs + cfg.pose * po + cfg.weight * wl + cfg.confidence * cf)
         for name, v in (("flow", fl), ("residual", rs), ("pose", po), ("weight", wl), ("confidence", cf)):
             parts[name] += g * float(v.detach())
-    match, match_acc = _match_loss(un, tg, cfg.match_temperature) if un.corr is not None else (None, float("nan"))
+    with torch.set_grad_enabled(torch.is_grad_enabled() and cfg.match > 0):  # logged even when off
+        match, match_acc = _match_loss(un, tg, cfg.match_temperature) if un.corr is not None else (None, float("nan"))
     if match is not None and cfg.match > 0:
         total = total + cfg.match * match.double()
     parts["match"] = float(match.detach()) if match is not None else float("nan")

@@ -2,10 +2,11 @@
 
 For a clip of N frames: features of every frame; edges ``(i, j)`` for ``0 < |i - j| <= edge_radius``; the poses
 start at the first frame's ground truth for frame 0 (fixed: the gauge; RGB-D depth fixes the scale) and at frame 0's
-pose for the others (no motion known), the inverse depths at the sensor's (the RGB-D prior of the front end). Each
-of ``iters`` updates: the induced coordinates of the current estimate (detached, as DROID), the correlation lookup,
-one GRU step (target = coords + delta, confidence weight, damping eta), then ``ba_iters`` steps of the
-differentiable dense BA (``dgslam/frontend/ba.py``) on the targets and weights. Gradients flow from the poses and
+pose for the others (no motion known), or where the item's ``start_poses`` say (``data.start_near_truth``); the
+inverse depths start at the sensor's (the RGB-D prior of the front end). Each of ``iters`` updates: the induced
+coordinates of the current estimate (detached, as DROID), the correlation lookup, one GRU step (target = coords +
+delta, confidence weight, damping eta), then ``ba_iters`` steps of the differentiable dense BA
+(``dgslam/frontend/ba.py``) on the targets and weights. Gradients flow from the poses and
 depths of every iteration back through the BA into the targets, weights and damping.
 """
 from __future__ import annotations
@@ -90,8 +91,10 @@ def unroll(net, clip: dict, cfg: UnrollConfig, device: torch.device, amp: bool =
     prior = grid_inverse_depth(clip["depths"].to(device).double(), h, w)
     fill = prior[prior > 0].mean() if (prior > 0).any() else torch.tensor(0.5, dtype=prior.dtype, device=device)
     disps = torch.where(prior > 0, prior, fill)
-    T0 = torch.linalg.inv(clip["poses"][0].to(device).double())
-    poses = T0[None].repeat(N, 1, 1)
+    if "start_poses" in clip:  # world-to-camera from the item's start (identity motion, or near the truth)
+        poses = torch.linalg.inv(clip["start_poses"].to(device).double())
+    else:
+        poses = torch.linalg.inv(clip["poses"][0].to(device).double())[None].repeat(N, 1, 1)
     fixed = torch.zeros(N, dtype=torch.bool, device=device)
     fixed[0] = True
     params = BAParams(prior_weight=cfg.prior_weight, min_depth=cfg.min_depth)
