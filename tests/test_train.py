@@ -121,6 +121,41 @@ def test_near_truth_starts_leave_the_clip_stream_alone(cache):
     assert 4 <= n_near <= 20  # about half of 24
 
 
+def test_the_unroll_feeds_the_network_what_the_front_end_does(cache):
+    """From any start (here near the truth), the unroll's first update equals the front end's operator (DroidUpdate)
+    on a new edge at the same induced coords: same hidden state, correlation, and motion features (the residual half
+    zero, the last target starting at the induced coords)."""
+    from dgslam.frontend.config import FrontendConfig
+    from dgslam.frontend.droid_update import DroidUpdate
+    from dgslam.frontend.network.droid_net import DroidNet
+    from dgslam.geometry.projective import reproject
+    from dgslam.train.data import ClipDataset, load_sequences
+    from dgslam.train.loop import net_size
+    from dgslam.train.unroll import UnrollConfig, grid_inverse_depth, unroll
+
+    cfg = _cfg(cache)
+    torch.manual_seed(0)
+    net = DroidNet(net_size(cfg)).eval()
+    ds = ClipDataset(load_sequences(cfg.data, "train"), 3, 2, 2, seed=0, start_near_truth=1.0, start_noise_m=0.03)
+    clip = ds[0]
+    ucfg = UnrollConfig(iters=1, ba_iters=1, edge_radius=1)
+    with torch.no_grad():
+        un = unroll(net, clip, ucfg, torch.device("cpu"))
+    N, _, H, W = clip["images"].shape
+    h, w = H // 8, W // 8
+    prior = grid_inverse_depth(clip["depths"].double(), h, w)
+    disps = torch.where(prior > 0, prior, prior[prior > 0].mean())
+    poses = torch.linalg.inv(clip["start_poses"].double())
+    coords = reproject(poses, disps, un.gintr, un.ii, un.jj, min_depth=ucfg.min_depth).coords.float()
+    assert float((coords - un.targets[0]).norm(dim=-1).mean()) > 0  # a real start, not the identity
+    op = DroidUpdate(FrontendConfig(), torch.device("cpu"), net)
+    for i in range(N):
+        op.add_frame(i, clip["images"][i], None)
+    rev = op.update(un.ii, un.jj, coords, torch.ones(len(un.ii), h, w, dtype=torch.bool))
+    assert torch.allclose(rev.target, un.targets[0], atol=1e-4)
+    assert torch.allclose(rev.weight, un.weights[0], atol=1e-5)
+
+
 def test_resume_accepts_keys_added_since_at_their_defaults():
     from dgslam.config import to_dict
     from dgslam.train.loop import _differences

@@ -99,8 +99,10 @@ def unroll(net, clip: dict, cfg: UnrollConfig, device: torch.device, amp: bool =
     fixed[0] = True
     params = BAParams(prior_weight=cfg.prior_weight, min_depth=cfg.min_depth)
     grid = cell_grid(h, w, torch.float32, device)
-    coords0 = grid.expand(len(ii), h, w, 2)
-    target = coords0.clone()
+    # the last target starts at the start's induced coords, as the front end's new edges (DroidUpdate) and DROID's
+    # training do: the first motion feature's residual half is zero whatever the start
+    start = reproject(poses, disps, gintr, ii, jj, min_depth=cfg.min_depth).coords.float()
+    target = torch.where(torch.isfinite(start).all(-1, keepdim=True), start, grid).detach()
     out = Unrolled(ii, jj, gintr, [], [], [], [], [], corr=pyr.levels[0].reshape(len(ii), h * w, h * w))
     for _ in range(cfg.iters):
         poses, disps = poses.detach(), disps.detach()
