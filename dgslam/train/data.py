@@ -8,9 +8,10 @@ next frame is drawn among the following ``max_gap`` frames whose mean camera-ind
 the 1/8 grid's cell centres with sensor depth, working-resolution pixels) lies in ``[flow_min, flow_max]`` (the
 nearest to that range when none does). The flow walk is what makes the clips move enough to learn correspondence
 from: consecutive frames of the synthetic presets move by well under a grid cell, and a network trained on such clips
-learns to predict no motion (measured: BENCHMARKS.md, "Why the first trained models predicted no motion"). Item ``k`` of a :class:`ClipDataset` is drawn by a generator seeded with ``(seed, k)``, so the
-same config gives the same clips in the same order on any machine and with any number of DataLoader workers (the
-training step ``s`` reads item ``s``: resuming at step ``s`` continues the same stream).
+learns to predict no motion (measured: BENCHMARKS.md, "Why the first trained models predicted no motion"). Item
+``k`` of a :class:`ClipDataset` is drawn by a generator seeded with ``(seed, k)``, so the same config gives the
+same clips in the same order on any machine and with any number of DataLoader workers (the training step ``s``
+reads item ``s``: resuming at step ``s`` continues the same stream).
 
 The flow targets are computed from the clip (``dgslam/train/ground_truth.py``) by the training step.
 """
@@ -225,40 +226,25 @@ class ClipDataset(torch.utils.data.Dataset):
 def sequence_flow_table(e: SeqEntry, max_gap: int, min_depth: float = 0.1) -> np.ndarray:
     """``[n, max_gap]`` mean camera-induced flow (working-res px) from frame ``i`` to ``i + g`` (column ``g - 1``) over
     frame i's 1/8-grid cell centres with sensor depth that land in front of camera ``i + g`` and inside its image
-    (ground-truth poses; moving objects counted as static: a sampling statistic, not a target); nan past the end,
-    where a pose is missing or where no cell lands."""
+    (:func:`dgslam.train.ground_truth.grid_flow` with ground-truth poses, no occlusion test; moving objects counted as
+    static: a sampling statistic, not a target); nan past the end, where a pose is missing or where no cell lands."""
+    from dgslam.geometry.projective import cell_grid
+    from dgslam.train.ground_truth import grid_flow
+
     n = len(e.seq)
-    poses = np.asarray(e.seq.ground_truth.poses, dtype=np.float64)
+    poses = torch.from_numpy(np.asarray(e.seq.ground_truth.poses, dtype=np.float64))
     out = np.full((n, max_gap), np.nan)
-    intr = e.seq.intrinsics
     for i in range(n):
-        if not e.valid[i]:
-            continue
-        depth = np.asarray(e.seq[i].depth, dtype=np.float64)
-        H, W = depth.shape
-        cv, cu = np.meshgrid(np.arange(H // 8) * 8 + 4, np.arange(W // 8) * 8 + 4, indexing="ij")
-        z = depth[cv, cu].reshape(-1)
-        u, v = cu.reshape(-1) - 0.5, cv.reshape(-1) - 0.5  # the cell centre 8k + 3.5 takes pixel 8k + 4's depth
-        keep = z > 0
-        if not keep.any():
-            continue
-        u, v, z = u[keep], v[keep], z[keep]
-        X = np.stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z], -1)  # [P, 3] camera i
         js = np.arange(i + 1, min(n, i + max_gap + 1))
         js = js[e.valid[js]]
-        if js.size == 0:
+        if not e.valid[i] or js.size == 0:
             continue
-        T = np.linalg.inv(poses[js]) @ poses[i]  # [G, 4, 4] camera i -> camera j
-        Y = X[None] @ np.swapaxes(T[:, :3, :3], 1, 2) + T[:, None, :3, 3]  # [G, P, 3]
-        zj = Y[..., 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            pu = intr.fx * Y[..., 0] / zj + intr.cx
-            pv = intr.fy * Y[..., 1] / zj + intr.cy
-        ok = (zj > min_depth) & (pu >= 0) & (pu <= W - 1) & (pv >= 0) & (pv <= H - 1)
-        f = np.hypot(pu - u, pv - v)
-        cnt = ok.sum(1)
-        mean = np.where(ok, f, 0.0).sum(1) / np.maximum(cnt, 1)
-        out[i, js - i - 1] = np.where(cnt > 0, mean, np.nan)
+        depth = torch.from_numpy(np.ascontiguousarray(e.seq[i].depth))
+        coords, valid, _ = grid_flow(depth, poses[i], poses[js], e.seq.intrinsics, min_depth=min_depth)  # [G, h, w, .]
+        flow = 8.0 * (coords - cell_grid(*coords.shape[1:3])).norm(dim=-1).double()
+        cnt = valid.sum((1, 2))
+        mean = torch.where(valid, flow, 0.0).sum((1, 2)) / cnt.clamp_min(1)
+        out[i, js - i - 1] = torch.where(cnt > 0, mean, torch.nan).numpy()
     return out
 
 

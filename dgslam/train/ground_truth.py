@@ -51,13 +51,18 @@ def induced_flow(depth_i: Tensor, T_wi: Tensor, T_wj: Tensor, intr: Intrinsics, 
 
 def _land(X: Tensor, has_depth: Tensor, T_wi: Tensor, T_wj: Tensor, intr: Intrinsics, depth_j: Optional[Tensor],
           occlusion_tol: float, min_depth: float) -> tuple[Tensor, Tensor, Tensor]:
-    """Frame-i camera points ``X [..., 3]`` -> (pixels in frame j ``[..., 2]``, depth there ``[...]``, valid: had
-    depth, in front, inside the image, and not occluded in ``depth_j``)."""
+    """Frame-i camera points ``X [H, W, 3]`` -> (pixels in frame j ``[..., H, W, 2]``, depth there ``[..., H, W]``,
+    valid: had depth, in front, inside the image, and not occluded in ``depth_j``). ``T_wj`` may be a batch
+    ``[..., 4, 4]`` of frames j (then without ``depth_j``)."""
     W, H = intr.width, intr.height
     if depth_j is not None and tuple(depth_j.shape) != (H, W):
         raise ValueError(f"depth_j {tuple(depth_j.shape)} does not match the intrinsics' {H}x{W}")
-    T = relative_pose(T_wi, T_wj)
-    uv, z = project(X @ T[:3, :3].T + T[:3, 3], intr)
+    if depth_j is not None and T_wj.dim() > 2:
+        raise ValueError("the occlusion test (depth_j) takes one frame j, not a batch of poses")
+    T = relative_pose(T_wi, T_wj)  # [..., 4, 4]
+    lead = tuple(T.shape[:-2])
+    R_t = T[..., :3, :3].transpose(-1, -2).reshape(*lead, 1, 3, 3)  # broadcast over the rows of X
+    uv, z = project(X @ R_t + T[..., :3, 3].reshape(*lead, 1, 1, 3), intr)
     valid = has_depth & (z > min_depth) & torch.isfinite(uv).all(-1)
     valid &= (uv[..., 0] >= 0) & (uv[..., 0] <= W - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= H - 1)
     if depth_j is not None:
@@ -73,7 +78,8 @@ def grid_flow(depth_i: Tensor, T_wi: Tensor, T_wj: Tensor, intr: Intrinsics, dep
     """:func:`induced_flow` at the 1/8 grid's cell centres, in grid units.
 
     Returns (coords ``[h, w, 2]`` grid (u, v) in frame j, valid ``[h, w]`` bool, dynamic ``[h, w]`` bool: the cell
-    centre's pixel is on a moving object) with ``h, w = H // 8, W // 8``. The centre ``(8k + 3.5, 8r + 3.5)`` takes
+    centre's pixel is on a moving object) with ``h, w = H // 8, W // 8``. With a batch of poses ``T_wj [G, 4, 4]``
+    (and no ``depth_j``) coords and valid are ``[G, h, w, 2]`` and ``[G, h, w]``. The centre ``(8k + 3.5, 8r + 3.5)`` takes
     the sensor depth (and the dynamic label) of pixel ``(8k + 4, 8r + 4)``, half a pixel from it.
     """
     H, W = depth_i.shape

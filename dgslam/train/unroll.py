@@ -99,15 +99,14 @@ def unroll(net, clip: dict, cfg: UnrollConfig, device: torch.device, amp: bool =
     fixed[0] = True
     params = BAParams(prior_weight=cfg.prior_weight, min_depth=cfg.min_depth)
     grid = cell_grid(h, w, torch.float32, device)
-    # the last target starts at the start's induced coords, as the front end's new edges (DroidUpdate) and DROID's
-    # training do: the first motion feature's residual half is zero whatever the start
-    start = reproject(poses, disps, gintr, ii, jj, min_depth=cfg.min_depth).coords.float()
-    target = torch.where(torch.isfinite(start).all(-1, keepdim=True), start, grid).detach()
+    target = None  # the last target; it starts at the first induced coords (below)
     out = Unrolled(ii, jj, gintr, [], [], [], [], [], corr=pyr.levels[0].reshape(len(ii), h * w, h * w))
     for _ in range(cfg.iters):
         poses, disps = poses.detach(), disps.detach()
         coords = reproject(poses, disps, gintr, ii, jj, min_depth=cfg.min_depth).coords.float()
         coords = torch.where(torch.isfinite(coords).all(-1, keepdim=True), coords, grid).detach()
+        if target is None:  # as the front end's new edges (DroidUpdate) and DROID's training: whatever the start,
+            target = coords  # the first motion feature's residual half is zero
         corr = pyr(coords)
         motion = torch.cat([coords - grid, target.detach() - coords], -1).permute(0, 3, 1, 2)
         motion = motion.clamp(-MOTION_CLAMP, MOTION_CLAMP)
