@@ -71,6 +71,9 @@ class OracleUpdate:
     def retire_edges(self, ii, jj):
         pass
 
+    def has_pair(self, a, b):
+        return False  # stateless: every edge new to the graph costs new work
+
     def _true(self, ii, jj):
         fr = sorted(set(ii.tolist()) | set(jj.tolist()))
         pos = {f: k for k, f in enumerate(fr)}
@@ -131,6 +134,39 @@ def test_frontend_recovers_trajectory_with_oracle_flow():
     torch.testing.assert_close(fe.keyframe_depth(k), true_depth, rtol=0.05, atol=0.0)
     e = fe.edges()
     assert e.target.shape == (e.ii.numel(), H // 8, W // 8, 2) and e.weight.shape == e.target.shape
+
+
+def test_max_new_pairs_bounds_the_pairs_a_keyframe_adds():
+    poses = _trajectory(16)
+    frames = _frames(poses)
+    cfg = _cfg(frontend_window=12, frontend_thresh=50.0, proximity_sources=4, max_factors=60, max_age=1000,
+               frontend_radius=1, frontend_nms=0, filter_thresh=0.5, max_keyframe_gap=2, keyframe_thresh=0.0)
+
+    def added(budget):
+        fe = Frontend(_cfg(**{**vars(cfg), "max_new_pairs": budget}), INTR, torch.device("cpu"),
+                      update_op=OracleUpdate(poses))
+        per_kf = []
+        orig = fe._propose_edges
+
+        def propose():
+            before = {frozenset(p) for p in fe.graph.pairs()}
+            orig()
+            new = {frozenset(p) for p in fe.graph.pairs()} - before
+            newest = fe.kf_order[-1]
+            radius = set(fe.kf_order[-2 - cfg.frontend_radius:-1])
+            per_kf.append(sum(1 for p in new if not (newest in p and (set(p) - {newest}) <= radius)))
+
+        fe._propose_edges = propose
+        for f in frames:
+            fe.track(f)
+        return per_kf, fe.finalize()
+
+    free, est_free = added(-1)
+    assert max(free) >= 3  # the proposal adds proximity pairs beyond the new keyframe's neighbours
+    for budget in (0, 2):
+        bounded, est = added(budget)
+        assert len(bounded) >= 6 and max(bounded) <= budget
+        assert _max_err(est, poses) < 2e-3  # exact flow: fewer edges still track
 
 
 def test_frontend_is_deterministic():

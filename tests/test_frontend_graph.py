@@ -7,6 +7,7 @@ from dgslam.frontend.factor_graph import (
     depth_to_cell_disparity,
     mask_to_cells,
     masked_weight,
+    limit_new_pairs,
     select_proximity_edges,
 )
 
@@ -89,3 +90,49 @@ def test_inactive_store_keeps_the_newest_retired_up_to_max_inactive():
         unbounded.last = EdgeData(unbounded.ii.clone(), unbounded.jj.clone(), torch.full((2, 1, 1, 2), float(n)),
                                   torch.ones(2, 1, 1, 2))
     assert unbounded.ii_inac.numel() == 6
+
+
+def _brute_limit(es, known, budget, keep):
+    """The rule read literally: walk the unordered pairs in order of first appearance; a pair that is kept by
+    ``keep`` or known both ways costs nothing; the others are kept while fewer than ``budget`` were kept."""
+    firsts = []
+    for i, j in es:
+        if frozenset((i, j)) not in firsts:
+            firsts.append(frozenset((i, j)))
+    kept, spent = set(), 0
+    for key in firsts:
+        i, j = tuple(key)
+        free = keep(i, j) or keep(j, i) or (known(i, j) and known(j, i))
+        if free or budget < 0 or spent < budget:
+            kept.add(key)
+            spent += 0 if free else 1
+    return [(i, j) for i, j in es if frozenset((i, j)) in kept]
+
+
+def test_limit_new_pairs_against_brute_force():
+    gen = torch.Generator().manual_seed(3)
+    for trial in range(200):
+        t = int(torch.randint(4, 14, (1,), generator=gen))
+        dist = torch.rand(5, t, generator=gen) * 12
+        es = select_proximity_edges(t, max(t - 5, 0), 0, dist[: t - max(t - 5, 0)], [], radius=1, nms=0, thresh=8.0,
+                                    max_factors=40)
+        have = {(i, j) for i, j in es if torch.rand(1, generator=gen) < 0.4}
+        have |= {(j, i) for i, j in have}
+        budget = int(torch.randint(-1, 5, (1,), generator=gen))
+        known = lambda i, j: (i, j) in have  # noqa: E731
+        keep = lambda i, j: max(i, j) == t - 1 and min(i, j) >= t - 3  # noqa: E731
+        got = limit_new_pairs(es, known, budget, keep)
+        assert got == _brute_limit(es, known, budget, keep), trial
+        fresh = {frozenset(p) for p in got if not keep(*p) and not known(*p)}
+        assert budget < 0 or len(fresh) <= budget
+        assert all((j, i) in got for i, j in got)  # both directions together
+
+
+def test_limit_new_pairs_keeps_nearest_first():
+    # proximity pairs come in order of distance: with budget 1 only the nearest new one is kept
+    es = [(3, 2), (2, 3), (3, 0), (0, 3), (2, 0), (0, 2)]
+    got = limit_new_pairs(es, lambda i, j: False, 1, lambda i, j: False)
+    assert got == [(3, 2), (2, 3)]
+    got = limit_new_pairs(es, lambda i, j: {i, j} == {3, 2}, 1, lambda i, j: False)
+    assert got == [(3, 2), (2, 3), (3, 0), (0, 3)]
+    assert limit_new_pairs(es, lambda i, j: False, -1, lambda i, j: False) == es

@@ -257,6 +257,10 @@ class ClassicalUpdate:
         for a, b in zip(ii.tolist(), jj.tolist()):
             self._pairs.pop((a, b), None)
 
+    def has_pair(self, idx_a: int, idx_b: int) -> bool:
+        """Whether the pair's flow is cached (it may still be recomputed when stale, ``reflow_cells``)."""
+        return (idx_a, idx_b) in self._pairs
+
     def retire_edges(self, ii: Tensor, jj: Tensor) -> None:
         """Edges leaving the active graph: with ``keep_retired`` their cached flows stay (until a frame of theirs
         is removed), so a pair proposed again is not flowed again unless it is stale (``reflow_cells``); the flow

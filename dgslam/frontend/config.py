@@ -43,6 +43,7 @@ class FrontendConfig:
     frontend_thresh: float = 6.0  # 1/8-grid pixels; proximity edges need a flow distance below this (DROID's TUM value 12 is too far for classical flow)
     proximity_sources: int = 5  # the newest keyframes that get proximity edges on each new keyframe
     max_factors: int = 48  # most active edges; the oldest are retired beyond it
+    max_new_pairs: int = 4  # most keyframe pairs without kept state (classical: no cached flow; network: no live edge) that one new keyframe's edge proposal adds, beyond the new keyframe's frontend_radius + 1 neighbours (always added); the nearest proposals (by flow distance) are kept first, the rest may be proposed again by later keyframes; bounds the per-keyframe flow work once the window is full (crowd, 3,000 frames: ~10 new pair flows per keyframe against ~3 in the first 200 frames); -1 = no bound (DROID)
     max_age: int = 25  # updates; older active edges become inactive (frozen target/weight, still in BA)
     use_inactive: bool = True  # inactive edges within the window still enter the BA
     inactive_margin: int = 3  # keyframes: inactive edges enter the BA (and are kept) only while both their frames are among the last frontend_window + this keyframes (DROID: 3); older ones are dropped, so the BA and the edge store stay bounded over a long run

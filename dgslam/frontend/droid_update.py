@@ -82,6 +82,10 @@ class DroidUpdate:
         for a, b in zip(ii.tolist(), jj.tolist()):
             self._edges.pop((a, b), None)
 
+    def has_pair(self, idx_a: int, idx_b: int) -> bool:
+        """Whether the edge is live (it has a hidden state and a correlation volume)."""
+        return (idx_a, idx_b) in self._edges
+
     def retire_edges(self, ii: Tensor, jj: Tensor) -> None:
         """Edges leaving the active graph lose their hidden state, as in DROID-SLAM (a re-added edge starts afresh)."""
         self.drop_edges(ii, jj)

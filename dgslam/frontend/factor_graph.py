@@ -285,3 +285,39 @@ def select_proximity_edges(
         es += [(i, j), (j, i)]
         suppress(i, j)
     return es
+
+
+def limit_new_pairs(
+    es: list[tuple[int, int]],
+    known: Callable[[int, int], bool],
+    budget: int,
+    keep: Callable[[int, int], bool],
+) -> list[tuple[int, int]]:
+    """Bound the flow work one proposal adds: keep at most ``budget`` pairs that are not ``known``.
+
+    Args:
+        es: proposed directed pairs, in proposal order (:func:`select_proximity_edges`: neighbour pairs first, then
+            proximity pairs by increasing distance).
+        known: whether the directed pair (i, j) already has state that serves it (an active edge, a cached flow).
+        budget: most unordered pairs needing new work that are kept (< 0: no bound).
+        keep: pairs kept whatever the budget (and not counted against it): the new keyframe's neighbours.
+    Returns:
+        the kept pairs of ``es``, in order; a pair's two directions are kept or dropped together.
+    """
+    if budget < 0:
+        return list(es)
+    fresh: set[frozenset] = set()
+    dropped: set[frozenset] = set()
+    out = []
+    for i, j in es:
+        key = frozenset((i, j))
+        if key in dropped:
+            continue
+        if key not in fresh and not keep(i, j) and not (known(i, j) and known(j, i)):
+            if len(fresh) >= budget:
+                dropped.add(key)
+                continue
+            fresh.add(key)
+        out.append((i, j))
+    return out
+

@@ -39,6 +39,7 @@ from dgslam.frontend.factor_graph import (
     depth_to_cell_disparity,
     mask_to_cells,
     masked_weight,
+    limit_new_pairs,
     select_proximity_edges,
 )
 from dgslam.frontend.motion_filter import MotionFilter
@@ -615,6 +616,12 @@ class Frontend:
         existing = [(posmap[i], posmap[j]) for i, j in zip(self.graph.ii.tolist(), self.graph.jj.tolist())]
         es = select_proximity_edges(t, t0, t1, dist, existing, cfg.frontend_radius, cfg.frontend_nms,
                                     cfg.frontend_thresh, cfg.max_factors)
+        if cfg.max_new_pairs >= 0:
+            order = self.kf_order
+            live = self.graph.pairs()
+            es = limit_new_pairs(
+                es, lambda i, j: (order[i], order[j]) in live or self.op.has_pair(order[i], order[j]),
+                cfg.max_new_pairs, lambda i, j: max(i, j) == t - 1 and min(i, j) >= t - 2 - cfg.frontend_radius)
         self.graph.retire_old(self.op.retire_edges)
         self.graph.add([(self.kf_order[i], self.kf_order[j]) for i, j in es], self.op.retire_edges, remove_old=True)
 

@@ -73,6 +73,12 @@ class UpdateOperator(Protocol):
         state, or keep what would serve them again unchanged (the classical operator's cached flows)."""
         ...
 
+    def has_pair(self, idx_a: int, idx_b: int) -> bool:
+        """Whether the edge (idx_a, idx_b) has state that serves it without new per-pair work (the classical
+        operator's cached flow, the network's live hidden state and correlation volume): the front end's
+        ``max_new_pairs`` budget counts the pairs that do not."""
+        ...
+
     def mean_flow(self, idx_a: int, idx_b: int) -> float:
         """Mean optical-flow magnitude (full-res pixels) from frame ``idx_a`` to ``idx_b`` (motion filter)."""
         ...
