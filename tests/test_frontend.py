@@ -161,7 +161,7 @@ def test_max_new_pairs_bounds_the_pairs_a_keyframe_adds():
             fe.track(f)
         return per_kf, fe.finalize()
 
-    free, est_free = added(-1)
+    free, _ = added(-1)
     assert max(free) >= 3  # the proposal adds proximity pairs beyond the new keyframe's neighbours
     for budget in (0, 2):
         bounded, est = added(budget)

@@ -306,16 +306,12 @@ def limit_new_pairs(
     """
     if budget < 0:
         return list(es)
-    fresh: set[frozenset] = set()
-    dropped: set[frozenset] = set()
+    fresh: set[frozenset] = set()  # only grows: a pair dropped once is dropped in its other direction too
     out = []
     for i, j in es:
         key = frozenset((i, j))
-        if key in dropped:
-            continue
-        if key not in fresh and not keep(i, j) and not (known(i, j) and known(j, i)):
+        if key not in fresh and not (keep(i, j) or keep(j, i)) and not (known(i, j) and known(j, i)):
             if len(fresh) >= budget:
-                dropped.add(key)
                 continue
             fresh.add(key)
         out.append((i, j))

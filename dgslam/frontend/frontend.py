@@ -37,9 +37,9 @@ from dgslam.frontend.factor_graph import (
     EdgeData,
     FactorGraph,
     depth_to_cell_disparity,
+    limit_new_pairs,
     mask_to_cells,
     masked_weight,
-    limit_new_pairs,
     select_proximity_edges,
 )
 from dgslam.frontend.motion_filter import MotionFilter
