@@ -81,6 +81,8 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
     keep_retired: true  # a pair whose edges leave the active graph (max_factors, max_age) keeps its cached flow while both frames stay in the operator: proposed again, it is not flowed again unless stale (reflow_cells); false = forget it (late in a 3,000-frame crowd run, 44 % of the keyframes' pair flows were of retired pairs proposed again)
     retry_zero_below: 0.25  # mean cell weight in [0, 1] below which a pair is also flowed from zero motion (the better kept); 0 = never
   filter_thresh: 12.0  # working-res pixels; a frame becomes a keyframe candidate when its mean flow to the last keyframe exceeds this
+  filter_static: true  # the motion filter's mean flow is taken over the last keyframe's static cells only (its motion mask as the front end holds it), so movers in front of a still camera admit no keyframes; false = every pixel (DROID)
+  filter_min_static: 0.1  # filter_static: below this static fraction of the last keyframe's cells (the view filled by movers) every pixel counts again
   max_keyframe_gap: 10  # frames; a frame this many frames after the last keyframe becomes a keyframe candidate whatever its flow (0 = flow only): non-keyframes are placed against one keyframe only, which gets weak as movers cross the view
   keyframe_thresh: 2.0  # 1/8-grid pixels; the second-newest keyframe is removed when its flow distance to the one before is below this
   beta: 0.3  # weight of the full flow vs the translation-only flow in the flow distance (DROID's beta)

@@ -133,6 +133,13 @@ def test_forward_shapes_and_ranges():
     op.remove_frame(2)
     assert set(op._edges) == {(1, 0)}
     assert op.mean_flow(0, 1) >= 0.0
+    # the motion filter's static weight (frontend.filter_static): uniform = unweighted; a region = its cells' mean
+    full = op.mean_flow(0, 1)
+    assert abs(op.mean_flow(0, 1, weight=torch.full((h, w), 0.5)) - full) < 1e-5 * max(full, 1.0)
+    left, right = torch.zeros(h, w), torch.zeros(h, w)
+    left[:, : w // 2], right[:, w // 2:] = 1.0, 1.0
+    halves = (op.mean_flow(0, 1, weight=left) + op.mean_flow(0, 1, weight=right)) / 2
+    assert abs(halves - full) < 1e-5 * max(full, 1.0)
     up = upsample_convex(torch.ones(3, h, w, 1), op.last_upmask)
     assert up.shape == (3, H, W, 1)
     assert_near(up[:, 8:-8, 8:-8], torch.ones_like(up[:, 8:-8, 8:-8]))

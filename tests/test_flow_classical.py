@@ -373,3 +373,51 @@ def test_spread_pairs_spreads_starts_and_drops_pairs_without_ground_truth():
     valid[7] = False
     assert spread_pairs(20, [1], 4, valid) == [(0, 1), (12, 13), (18, 19)]
     assert spread_pairs(3, [3], 4, valid) == []  # a gap as long as the sequence: no pairs
+
+
+def test_cell_weighted_mean_against_pixel_loop():
+    from dgslam.frontend.motion_filter import cell_weighted_mean
+
+    rng = np.random.default_rng(3)
+    mag = torch.from_numpy(rng.random((12, 20)))
+    wgt = torch.from_numpy(rng.random((3, 5)) * (rng.random((3, 5)) > 0.3))
+    num = den = 0.0
+    for y in range(12):  # each cell's weight on each of its 4 x 4 pixels
+        for x in range(20):
+            num += float(mag[y, x]) * float(wgt[y // 4, x // 4])
+            den += float(wgt[y // 4, x // 4])
+    assert abs(cell_weighted_mean(mag, wgt) - num / den) < 1e-12
+    assert abs(cell_weighted_mean(mag, None) - float(mag.mean())) < 1e-12
+    assert abs(cell_weighted_mean(mag, torch.zeros(3, 5)) - float(mag.mean())) < 1e-12
+    with pytest.raises(ValueError, match="multiple"):
+        cell_weighted_mean(mag, torch.ones(5, 5))
+
+
+def test_motion_filter_ignores_a_mover_on_the_static_cells():
+    """A still camera and a textured square sliding 12 px: over every pixel the mean flow is the mover's share; over
+    the keyframe's static cells (the square's cells weighted 0) it is the camera's, ~0. A mask with too few static
+    cells (frontend.filter_min_static) falls back to every pixel."""
+    from dgslam.frontend.motion_filter import MotionFilter
+
+    bg = texture(5, H, W)
+    patch = texture(6, 64, 64)
+    a, b = bg.copy(), bg.copy()
+    a[64:128, 64:128] = patch
+    b[64:128, 76:140] = patch
+    img = lambda g: torch.from_numpy(np.repeat(g[None], 3, 0))
+    z = torch.full((H, W), 2.0)
+    op = ClassicalUpdate(FrontendConfig(), torch.device("cpu"))
+    op.add_frame(0, img(a), z)
+    op.add_frame(1, img(b), z)
+    static = torch.ones(H // 8, W // 8, dtype=torch.float64)
+    static[6:19, 6:20] = 0.0  # the square's cells and the ones it moves over, in frame 0's grid
+    all_px = op.mean_flow(0, 1)
+    still = op.mean_flow(0, 1, weight=static)
+    assert all_px > 0.6, all_px  # the square is 8 % of the image, 12 px: ~1 px over every pixel
+    assert still < 0.15 * all_px, (still, all_px)
+    mf = MotionFilter(thresh=0.5, min_static=0.1)
+    assert mf.admit(op, 0, 1) and abs(mf.last_flow - all_px) < 1e-9
+    assert not mf.admit(op, 0, 1, static) and abs(mf.last_flow - still) < 1e-9
+    few = torch.zeros_like(static)
+    few[0, 0] = 1.0  # 1 of 768 cells static: below min_static, every pixel counts
+    assert mf.admit(op, 0, 1, few) and abs(mf.last_flow - all_px) < 1e-9

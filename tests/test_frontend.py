@@ -94,10 +94,13 @@ class OracleUpdate:
             target[:, y0:y1, x0:x1] += 7.0
         return FlowRevision(target=target, weight=weight)
 
-    def mean_flow(self, a, b):
+    def mean_flow(self, a, b, weight=None):
         rep = self._true(torch.tensor([a]), torch.tensor([b]))
         g = cell_grid(H // 8, W // 8, torch.float64)
-        return float((rep.coords[0] - g).norm(dim=-1).mean() * 8)
+        mag = (rep.coords[0] - g).norm(dim=-1)
+        if weight is None:
+            return float(mag.mean() * 8)
+        return float((mag * weight).sum() / weight.sum() * 8)
 
 
 def _cfg(**kw):
@@ -319,3 +322,57 @@ def test_relocalise_restarts_from_a_given_pose():
     est = fe.finalize()
     assert fe.frame_indices() == [0, 1, 2, 3, 4, 5, 9, 10, 11, 12, 13]
     assert _max_err(est, [poses[i] for i in fe.frame_indices()]) < 2e-3
+
+
+class MoverFlowOracle(OracleUpdate):
+    """The oracle whose motion-filter flow also sees a mover: cells in ``box`` of the source frame flow 40 px."""
+
+    def __init__(self, poses_wc, box):
+        super().__init__(poses_wc)
+        self.box = box
+        self.weights = []
+
+    def mean_flow(self, a, b, weight=None):
+        rep = self._true(torch.tensor([a]), torch.tensor([b]))
+        mag = (rep.coords[0] - cell_grid(H // 8, W // 8, torch.float64)).norm(dim=-1) * 8
+        y0, y1, x0, x1 = self.box
+        mag[y0:y1, x0:x1] = 40.0
+        self.weights.append(None if weight is None else weight.clone())
+        w = torch.ones_like(mag) if weight is None else weight
+        return float((mag * w).sum() / w.sum())
+
+
+def test_motion_filter_reads_the_last_keyframes_static_cells():
+    """frontend.filter_static: the filter's mean is taken over the last keyframe's static cells, so a mover the mask
+    covers admits no keyframes; with filter_static false (DROID) it admits one at almost every frame."""
+    poses = _trajectory(10)
+    frames = _frames(poses)
+    box = (1, 5, 2, 7)
+    masks = []
+    for _ in frames:
+        m = torch.ones(H, W)
+        m[box[0] * 8: box[1] * 8, box[2] * 8: box[3] * 8] = 0
+        masks.append(m)
+    base = dict(filter_thresh=6.0, keyframe_thresh=0.0, max_keyframe_gap=0, mask_target_frame=False)
+    kfs = {}
+    for on in (True, False):
+        op = MoverFlowOracle(poses, box)
+        fe, res, _ = _run(_cfg(filter_static=on, **base), op, frames, masks)
+        kfs[on] = sum(r.is_keyframe for r in res)
+        if on:  # every call got the last keyframe's cell mask: the box is zero, the rest one
+            assert op.weights and all(w is not None and float(w[box[0]:box[1], box[2]:box[3]].abs().max()) == 0.0
+                                      and float(w.sum()) > 0 for w in op.weights)
+        else:
+            assert all(w is None for w in op.weights)
+    clean = sum(r.is_keyframe for r in _run(_cfg(filter_static=True, **base), OracleUpdate(poses), frames, masks)[1])
+    assert kfs[True] == clean
+    assert kfs[False] >= 8 > clean, (kfs, clean)
+
+
+def test_a_frontend_pickled_before_filter_min_static_resumes_with_the_configs_value():
+    import pickle
+
+    poses = _trajectory(4)
+    fe, _, _ = _run(_cfg(filter_min_static=0.3), OracleUpdate(poses), _frames(poses))
+    del fe.filter.__dict__["min_static"]  # as a filter pickled by the code before the key
+    assert pickle.loads(pickle.dumps(fe)).filter.min_static == 0.3

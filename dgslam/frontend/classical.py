@@ -35,6 +35,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from dgslam.frontend.motion_filter import cell_weighted_mean
 from dgslam.frontend.update import FlowRevision
 
 if TYPE_CHECKING:
@@ -291,11 +292,13 @@ class ClassicalUpdate:
         back = cv2.remap(init, gx + r[..., 0], gy + r[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         return r + back
 
-    def mean_flow(self, idx_a: int, idx_b: int) -> float:
-        """Mean DIS flow magnitude from ``idx_a`` to ``idx_b`` in working-resolution pixels (zero init)."""
+    def mean_flow(self, idx_a: int, idx_b: int, weight: Optional[Tensor] = None) -> float:
+        """Mean DIS flow magnitude from ``idx_a`` to ``idx_b`` in working-resolution pixels (zero init); ``weight
+        [H/8, W/8]``: cell weights over ``idx_a``'s grid (None = every pixel alike)."""
         fa, fb = self._frame(idx_a), self._frame(idx_b)
         flow = self._flow(fa["u8_mf"], fb["u8_mf"], None)
-        return float(np.linalg.norm(flow, axis=-1).mean() / self.cfg.motion_filter_scale)
+        mag = torch.from_numpy(np.linalg.norm(flow, axis=-1))
+        return cell_weighted_mean(mag, weight) / self.cfg.motion_filter_scale
 
     def _init_flow(self, coords: Tensor, valid: Tensor) -> np.ndarray:
         """Induced cell coords [h, w, 2] (+ valid [h, w]) -> flow-res pixel flow [Hs, Ws, 2] for DIS."""

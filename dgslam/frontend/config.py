@@ -32,6 +32,8 @@ class FrontendConfig:
     classical: ClassicalFlowConfig = field(default_factory=ClassicalFlowConfig)  # the weight-free flow operator (dgslam.frontend.classical)
     # --- motion filter and keyframes (DROID-SLAM's TUM settings as the start; its grid-pixel thresholds x 8 where in working-res px)
     filter_thresh: float = 12.0  # working-res pixels; a frame becomes a keyframe candidate when its mean flow to the last keyframe exceeds this
+    filter_static: bool = True  # the motion filter's mean flow is taken over the last keyframe's static cells only (its motion mask as the front end holds it), so movers in front of a still camera admit no keyframes; false = every pixel (DROID)
+    filter_min_static: float = 0.1  # filter_static: below this static fraction of the last keyframe's cells (the view filled by movers) every pixel counts again
     max_keyframe_gap: int = 10  # frames; a frame this many frames after the last keyframe becomes a keyframe candidate whatever its flow (0 = flow only): non-keyframes are placed against one keyframe only, which gets weak as movers cross the view
     keyframe_thresh: float = 2.0  # 1/8-grid pixels; the second-newest keyframe is removed when its flow distance to the one before is below this
     beta: float = 0.3  # weight of the full flow vs the translation-only flow in the flow distance (DROID's beta)

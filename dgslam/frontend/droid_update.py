@@ -19,6 +19,7 @@ import torch
 from dgslam.frontend.network.checkpoint import load_droid_checkpoint
 from dgslam.frontend.network.corr import CorrPyramid
 from dgslam.frontend.network.droid_net import DroidNet
+from dgslam.frontend.motion_filter import cell_weighted_mean
 from dgslam.frontend.update import FlowRevision
 
 if TYPE_CHECKING:
@@ -144,11 +145,12 @@ class DroidUpdate:
         return FlowRevision(target=target, weight=weight, damping=eta, damping_frames=uniq)
 
     @torch.no_grad()
-    def mean_flow(self, idx_a: int, idx_b: int) -> float:
-        """DROID's motion-filter flow: one update from identity coords with zero motion, mean |delta|, full-res px."""
+    def mean_flow(self, idx_a: int, idx_b: int, weight: Optional[Tensor] = None) -> float:
+        """DROID's motion-filter flow: one update from identity coords with zero motion, mean |delta|, full-res px;
+        ``weight [h, w]``: cell weights over ``idx_a``'s grid (None = every cell alike)."""
         fa, fb = self._frame(idx_a), self._frame(idx_b)
         h, w = fa["fmap"].shape[-2:]
         grid = coords_grid(h, w, self.device)[None]
         corr = CorrPyramid(fa["fmap"][None], fb["fmap"][None], self.net.size.corr_levels, self.net.size.corr_radius)(grid)
         _, delta, _ = self.net.update(fa["net"][None], fa["inp"][None], corr)
-        return float(delta.norm(dim=-1).mean()) * 8.0
+        return cell_weighted_mean(delta[0].norm(dim=-1), weight) * 8.0

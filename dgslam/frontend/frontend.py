@@ -105,7 +105,7 @@ class Frontend:
             min_depth=cfg.min_depth,
             min_disp=cfg.min_disp,
         )
-        self.filter = MotionFilter(cfg.filter_thresh)
+        self.filter = MotionFilter(cfg.filter_thresh, cfg.filter_min_static)
         self.graph = FactorGraph(cfg.max_factors, cfg.max_age, self.device, cfg.max_inactive)
         self.kf: dict[int, _Keyframe] = {}
         self.kf_order: list[int] = []  # keyframes in the store, oldest first
@@ -160,7 +160,7 @@ class Frontend:
             tf = time.perf_counter()
             undo = {"idx": idx, "frames": len(self.frames), "prev_cw": list(self._prev_cw),
                     "last_flow": self.filter.last_flow} if self.undoable else None
-            admit = self.filter.admit(self.op, last, idx)
+            admit = self.filter.admit(self.op, last, idx, self.kf[last].mask if self.cfg.filter_static else None)
             gap = self.cfg.max_keyframe_gap
             # frames tracked since the last keyframe, this one included (self.frames is sorted)
             admit = admit or (gap > 0 and len(self.frames) - bisect.bisect_left(self.frames, last) >= gap)
@@ -199,6 +199,8 @@ class Frontend:
                                 for f, k, r in zip(keys.tolist(), kfs.tolist(), packed.unpack_tensors(rels))}
         state["frames"] = [int(f) for f in np.asarray(state["frames"], dtype=np.int64).tolist()]
         self.__dict__.update(state)
+        if "min_static" not in self.filter.__dict__:  # a checkpoint from before frontend.filter_min_static
+            self.filter.min_static = float(self.cfg.filter_min_static)
 
     def _snapshot(self) -> dict:
         """A deep copy of the mutable state (a DROID network is shared, not copied)."""

@@ -79,8 +79,9 @@ class UpdateOperator(Protocol):
         ``max_new_pairs`` budget counts the pairs that do not."""
         ...
 
-    def mean_flow(self, idx_a: int, idx_b: int) -> float:
-        """Mean optical-flow magnitude (full-res pixels) from frame ``idx_a`` to ``idx_b`` (motion filter)."""
+    def mean_flow(self, idx_a: int, idx_b: int, weight: Optional[Tensor] = None) -> float:
+        """Mean optical-flow magnitude (full-res pixels) from frame ``idx_a`` to ``idx_b`` (motion filter);
+        ``weight [H/8, W/8]``: cell weights over ``idx_a``'s 1/8 grid (its static cells; None = every pixel alike)."""
         ...
 
 
