@@ -18,7 +18,8 @@ from dgslam.utils.threads import thread_plan
 
 import tiny_runs
 
-SHORT = [*tiny_runs.TINY, "data.synthetic_frames=24", "data.synthetic_overrides=[sensor.width=160, sensor.height=120]"]
+SHORT = [*tiny_runs.TINY, "data.synthetic_frames=24", "data.synthetic_overrides=[sensor.width=160, sensor.height=120]",
+         "frontend.filter_thresh=3.0"]  # 4+ keyframes in 24 frames (the camera's flow only: frontend.filter_static)
 
 
 def _cfg(base: Path, name: str, *extra: str):
