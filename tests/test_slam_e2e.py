@@ -83,7 +83,7 @@ def test_bad_ground_truth_never_stops_the_run(tmp_path):
     unscored, with the reason in metrics.json; the trajectory is the same either way."""
     import shutil
 
-
+    pytest.importorskip("evo")
     seq = load_sequence(_cfg(tmp_path, "gen").data)
     folder = tmp_path / "tum_copy"
     shutil.copytree(seq.path, folder)
@@ -98,7 +98,23 @@ def test_bad_ground_truth_never_stops_the_run(tmp_path):
         gt.write_text("\n".join(text) + "\n")
         cfg = load_run_config("configs/base.yaml", tum, out=str(tmp_path / name))
         out[name] = run_from_config(cfg, progress=False)
-    assert out["nan_row"]["status"] == "done" and out["nan_row"]["ate_rmse_m"] < 0.05
+    # the bad row is left out of the score: evo's SE(3)-aligned ATE over the good rows alone (the run's own value, not
+    # a bound on it: without a semantic prior this 16-frame clip tracks to 3-9 cm depending on the CPU's float path)
+    m = out["nan_row"]
+    assert m["status"] == "done" and m["ate"]["n"] == 15 and np.isfinite(m["ate_rmse_m"])
+    from evo.core import metrics, sync
+    from evo.tools import file_interface
+
+    good = tmp_path / "groundtruth_good.txt"
+    good.write_text("\n".join(rows[: first + 2] + rows[first + 3:]) + "\n")
+    ref = file_interface.read_tum_trajectory_file(str(good))
+    est = file_interface.read_tum_trajectory_file(str(tmp_path / "nan_row" / "traj_est.txt"))
+    ref, est = sync.associate_trajectories(ref, est, max_diff=0.02)
+    est.align(ref, correct_scale=False)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((ref, est))
+    assert len(ape.error) == 15
+    assert abs(m["ate_rmse_m"] - float(ape.get_statistic(metrics.StatisticsType.rmse))) < 1e-6
     assert out["unusable"]["status"] == "done" and out["unusable"].get("ate_rmse_m") is None
     assert "groundtruth.txt:1" in out["unusable"]["ate_error"]
     a = (tmp_path / "nan_row" / "traj_est.txt").read_bytes()

@@ -199,7 +199,9 @@ def test_match_loss_is_the_cross_entropy_at_the_true_cell():
             if x + 1 < w and bool(valid[0, y, x]):
                 row = (F_i[y * w + x] @ F_j.T) / 2.0
                 terms.append(-(row[y * w + x + 1] - torch.logsumexp(row, 0)))
-    assert float(ce.detach()) == pytest.approx(float(torch.stack(terms).mean()), rel=1e-5)
+    # float32 logits up to ~30 (float64 terms): the loss, a difference of two such, is good to ~1e-7 absolute (1e-5
+    # relative here) and its rounding follows the CPU's SIMD path
+    assert float(ce.detach()) == pytest.approx(float(torch.stack(terms).mean()), rel=1e-4)
     assert acc == 1.0
     ce.backward()
     assert fi.grad is not None and float(fi.grad.abs().sum()) > 0
