@@ -224,6 +224,8 @@ mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   recheck_window: 4  # the recheck projects them into this many most recent keyframes
   recheck_min_observations: 2  # fewer consistent observations than this -> removed
   recheck_depth_tolerance: 0.05  # metres; |point z - keyframe depth| below this is a consistent observation
+  recheck_depth_tolerance_quad: 0.0  # metres per metre^2; the recheck's tolerance grows to recheck_depth_tolerance + this x depth^2 (a depth camera's noise and disparity step grow with depth^2)
+  recheck_unchecked_neutral: false  # true = a keyframe that cannot check a point (masked there, occluded, out of view, no depth) counts neither way: a point needs min(recheck_min_observations, its checking keyframes, at least 1) consistent observations, and is removed when a keyframe sees through it; false = recheck_min_observations consistent observations whatever the views
   exposure: true  # a per-keyframe affine brightness exp(a) C + b (auto-exposure), started from fine tracking's estimate and optimised with the map; the first keyframe's is fixed (the map's colour scale); false = none
   lr_exposure: 0.01  # Adam step size of the keyframes' exposure (a, b)
   defer_until_kept: false  # with the front end: true = map a keyframe only once the front end has kept it (its redundancy check at the next keyframe; dropped ones are never mapped); false = map every keyframe the front end admits (the default: the front end drops keyframes by flow distance, which is about poses, not map coverage; mapping only the kept ones lost walking_xyz completion 85 -> 59 %, BENCHMARKS.md)

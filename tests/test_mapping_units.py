@@ -216,3 +216,67 @@ def test_downscale_keeps_pixel_centre_convention():
     assert d[0, 0] == 2.0  # median of valid readings {5, 2, 2} is a real reading, not a mix
     assert not bool(s[1, 1]) and bool(s[0, 0])
     assert torch.allclose(r[:, 3, 4], rgb[:, 6:8, 8:10].mean((1, 2)))
+
+
+def test_observation_counts_against_a_per_point_loop():
+    """observation_counts and both recheck rules against a brute-force loop over points and keyframes (random
+    depths with holes, random masks, depth-dependent tolerance)."""
+    from dgslam.geometry.camera import project
+    from dgslam.geometry.se3 import inverse, transform_points
+
+    g = torch.Generator().manual_seed(5)
+    intr = Intrinsics(40.0, 41.0, 15.5, 11.5, 32, 24)
+    depths, statics, poses = _plane_keyframes(intr, n=4)
+    for k in range(4):
+        depths[k] = 1.0 + 3.0 * torch.rand(24, 32, generator=g, dtype=torch.float64)
+        depths[k][torch.rand(24, 32, generator=g) < 0.2] = 0.0
+        statics[k] = torch.rand(24, 32, generator=g) > 0.3
+    means = torch.rand(400, 3, generator=g, dtype=torch.float64) * torch.tensor([3.0, 2.0, 3.5]) - torch.tensor(
+        [1.5, 1.0, -0.5], dtype=torch.float64)
+    tol, quad = 0.3, 0.05
+    cons, chk = pruning.observation_counts(means, depths, statics, poses, intr, tol, quad)
+    want_c, want_n = [], []
+    for p in means:
+        c = n = 0
+        for d, s, pose in zip(depths, statics, poses):
+            pc = transform_points(inverse(pose), p[None])
+            uv, z = project(pc, intr)
+            u, v, z = int(torch.round(uv[0, 0])), int(torch.round(uv[0, 1])), float(z[0])
+            if not (z > 0 and 0 <= u < 32 and 0 <= v < 24) or not bool(s[v, u]) or float(d[v, u]) <= 0:
+                continue
+            dd = float(d[v, u])
+            t = tol + quad * dd * dd
+            if dd < z - t:  # occluded: the sensor sees something in front of the point
+                continue
+            n += 1
+            c += abs(z - dd) < t
+        want_c.append(c)
+        want_n.append(n)
+    assert cons.tolist() == want_c and chk.tolist() == want_n
+    assert 0 < sum(want_c) < sum(want_n)  # the case mixes consistent, contradicted and unchecked views
+    cand = torch.rand(400, generator=g) < 0.7
+    for neutral in (False, True):
+        rm = pruning.recheck_observations(means, cand, depths, statics, poses, intr, tol, 2, quad, neutral)
+        for i in range(400):
+            need = min(2, max(1, want_n[i])) if neutral else 2
+            assert bool(rm[i]) == (bool(cand[i]) and want_c[i] < need), (neutral, i)
+
+
+def test_recheck_unchecked_neutral_keeps_a_point_masked_elsewhere_and_drops_one_seen_through():
+    """A background point behind a mover in two of three keyframes (masked there) has one consistent view: the
+    default rule removes it, the neutral rule keeps it. A point floating in front of the plane is seen through and
+    removed by both; the tolerance grows with depth^2."""
+    intr = Intrinsics(50.0, 50.0, 31.5, 23.5, 64, 48)
+    depths, statics, poses = _plane_keyframes(intr)
+    for s in statics[1:]:
+        s[:, :] = False  # the mover covers the view in keyframes 1 and 2
+    behind_mover = torch.tensor([[0.0, 0.0, 2.0]], dtype=torch.float64)
+    floater = torch.tensor([[0.0, 0.05, 1.5]], dtype=torch.float64)
+    means = torch.cat([behind_mover, floater])
+    cand = torch.tensor([True, True])
+    old = pruning.recheck_observations(means, cand, depths, statics, poses, intr, 0.05, 2)
+    new = pruning.recheck_observations(means, cand, depths, statics, poses, intr, 0.05, 2, 0.0, True)
+    assert old.tolist() == [True, True] and new.tolist() == [False, True]
+    off = torch.tensor([[0.0, 0.0, 2.1]], dtype=torch.float64)  # 10 cm off a 2 m plane: within 0.05 + 0.02 * 4 m
+    assert pruning.count_consistent_observations(off, depths, statics, poses, intr, 0.05).tolist() == [0]
+    assert pruning.count_consistent_observations(off, depths, statics, poses, intr, 0.05, 0.02).tolist() == [1]

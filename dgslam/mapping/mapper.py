@@ -383,6 +383,6 @@ class Mapper:
         remove = pruning.recheck_observations(
             self.gmap.means.detach(), cand, [k.depth for k in kfs], [k.static for k in kfs],
             [k.pose_c2w.to(self.device) for k in kfs], self.intr, cfg.recheck_depth_tolerance,
-            cfg.recheck_min_observations,
+            cfg.recheck_min_observations, cfg.recheck_depth_tolerance_quad, cfg.recheck_unchecked_neutral,
         )
         return self._remove(remove)

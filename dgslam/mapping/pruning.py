@@ -11,8 +11,12 @@ rarely below ``tau_alpha``, so on a long run in one room the map filled with nea
 
 Stage 2 (:func:`recheck_observations`): newly added Gaussians are projected into the keyframes of a small window;
 an observation is *consistent* when the centre lands inside the image on a static pixel with valid depth and its
-camera depth agrees with the sensor depth there within a tolerance. Occluded observations (sensor depth clearly
-in front of the point) and masked ones count neither way. Too few consistent observations -> removed.
+camera depth agrees with the sensor depth there within a tolerance, ``tolerance + tolerance_quad * d^2`` at sensor depth
+``d`` (a depth camera's noise and disparity step grow with the square of the depth: Kinect v1 at 4 m reads +-5 cm).
+Too few consistent observations -> removed. By default a point needs ``min_observations`` of them, so a view where it
+is masked, occluded or without depth counts against it; with ``unchecked_neutral`` such views count neither way
+(the point needs as many consistent views as there are views that can check it, up to ``min_observations``), and
+what removes it is a view that sees through it (the sensor reads a farther surface): a mover's edge mapped as static.
 """
 from __future__ import annotations
 
@@ -50,20 +54,26 @@ def prune_faded(opacities: Tensor, birth: Tensor, seen: Tensor, counter: int, fa
     return seen & (opacities < faded_opacity) & (birth <= counter - age)
 
 
-def count_consistent_observations(
+def observation_counts(
     means: Tensor,
     depths: Sequence[Tensor],
     statics: Sequence[Tensor],
     poses_c2w: Sequence[Tensor],
     intr: Intrinsics,
     tolerance: float,
-) -> Tensor:
-    """``[N] long`` number of keyframes in which each point ``means [N, 3]`` is consistently observed.
+    tolerance_quad: float = 0.0,
+) -> tuple[Tensor, Tensor]:
+    """``([N] long, [N] long)``: per point ``means [N, 3]``, the keyframes that observe it consistently and the
+    keyframes that can check it at all.
 
     Per keyframe: ``depths[k] [H, W]`` metres (0 invalid), ``statics[k] [H, W]`` bool, ``poses_c2w[k] [4, 4]``.
-    Nearest-pixel lookup (pixel centres at integers).
+    Nearest-pixel lookup (pixel centres at integers). With ``tol = tolerance + tolerance_quad * d^2`` (metres; ``d``
+    the sensor depth at the pixel, ``z`` the point's camera depth), a keyframe *checks* the point when it lands inside
+    the image on a static pixel with depth and is not occluded there (``d >= z - tol``); the check is *consistent*
+    when ``|z - d| < tol``, a contradiction when the sensor sees through the point (``d >= z + tol``).
     """
-    counts = torch.zeros(means.shape[0], dtype=torch.long, device=means.device)
+    consistent = torch.zeros(means.shape[0], dtype=torch.long, device=means.device)
+    checkable = torch.zeros_like(consistent)
     for depth, static, pose in zip(depths, statics, poses_c2w):
         H, W = depth.shape
         pc = transform_points(inverse(pose.to(means.dtype)), means)
@@ -74,9 +84,25 @@ def count_consistent_observations(
         uc, vc = u.clamp(0, W - 1), v.clamp(0, H - 1)
         d = depth[vc, uc]
         s = static[vc, uc]
-        ok = inside & s & (d > 0) & ((z - d).abs() < tolerance)
-        counts += ok.long()
-    return counts
+        tol = tolerance + tolerance_quad * d * d
+        seen = inside & s & (d > 0) & (d >= z - tol)
+        checkable += seen.long()
+        consistent += (seen & ((z - d).abs() < tol)).long()
+    return consistent, checkable
+
+
+def count_consistent_observations(
+    means: Tensor,
+    depths: Sequence[Tensor],
+    statics: Sequence[Tensor],
+    poses_c2w: Sequence[Tensor],
+    intr: Intrinsics,
+    tolerance: float,
+    tolerance_quad: float = 0.0,
+) -> Tensor:
+    """``[N] long`` number of keyframes in which each point ``means [N, 3]`` is consistently observed
+    (:func:`observation_counts`' first count)."""
+    return observation_counts(means, depths, statics, poses_c2w, intr, tolerance, tolerance_quad)[0]
 
 
 def recheck_observations(
@@ -88,11 +114,19 @@ def recheck_observations(
     intr: Intrinsics,
     tolerance: float,
     min_observations: int,
+    tolerance_quad: float = 0.0,
+    unchecked_neutral: bool = False,
 ) -> Tensor:
-    """``[N] bool`` Gaussians to delete: the ``candidates [N]`` (bool, newly added) with fewer than ``min_observations`` consistent observations."""
+    """``[N] bool`` Gaussians to delete: the ``candidates [N]`` (bool, newly added) with too few consistent
+    observations (:func:`observation_counts`): fewer than ``min_observations``; with ``unchecked_neutral``, fewer
+    than ``min(min_observations, max(1, checkable))``, so that keyframes which cannot check a point (masked there,
+    occluded, out of view, no depth) count neither way and one consistent view suffices when no other can check it."""
     remove = torch.zeros_like(candidates)
     if candidates.any():
         idx = torch.nonzero(candidates)[:, 0]
-        c = count_consistent_observations(means[idx], depths, statics, poses_c2w, intr, tolerance)
-        remove[idx[c < min_observations]] = True
+        c, n = observation_counts(means[idx], depths, statics, poses_c2w, intr, tolerance, tolerance_quad)
+        need = torch.full_like(c, int(min_observations))
+        if unchecked_neutral:
+            need = torch.minimum(need, n.clamp_min(1))
+        remove[idx[c < need]] = True
     return remove
