@@ -172,7 +172,7 @@ def test_recheck_removes_unobserved_points_and_keeps_consistent_ones():
     old = torch.tensor([[0.1, 0.1, 1.0]], dtype=torch.float64)  # a floater, but not a recheck candidate
     means = torch.cat([on_plane, floaters, outside, old])
     cand = torch.tensor([True] * 6 + [False])
-    counts = pruning.count_consistent_observations(means, depths, statics, poses, intr, 0.05)
+    counts, _ = pruning.observation_counts(means, depths, statics, poses, intr, 0.05)
     assert counts.tolist()[:3] == [3, 3, 3] and counts.tolist()[3:6] == [0, 0, 0]
     rm = pruning.recheck_observations(means, cand, depths, statics, poses, intr, 0.05, 2)
     assert rm.tolist() == [False, False, False, True, True, True, False]
@@ -184,7 +184,7 @@ def test_recheck_masked_views_do_not_vote():
     for s in statics[1:]:
         s[:] = False
     means = torch.tensor([[0.0, 0.0, 2.0]], dtype=torch.float64)
-    assert pruning.count_consistent_observations(means, depths, statics, poses, intr, 0.05).tolist() == [1]
+    assert pruning.observation_counts(means, depths, statics, poses, intr, 0.05)[0].tolist() == [1]
 
 
 # ----------------------------------------------------------------------------- window / downscale
@@ -278,5 +278,5 @@ def test_recheck_unchecked_neutral_keeps_a_point_masked_elsewhere_and_drops_one_
     new = pruning.recheck_observations(means, cand, depths, statics, poses, intr, 0.05, 2, 0.0, True)
     assert old.tolist() == [True, True] and new.tolist() == [False, True]
     off = torch.tensor([[0.0, 0.0, 2.1]], dtype=torch.float64)  # 10 cm off a 2 m plane: within 0.05 + 0.02 * 4 m
-    assert pruning.count_consistent_observations(off, depths, statics, poses, intr, 0.05).tolist() == [0]
-    assert pruning.count_consistent_observations(off, depths, statics, poses, intr, 0.05, 0.02).tolist() == [1]
+    assert pruning.observation_counts(off, depths, statics, poses, intr, 0.05)[0].tolist() == [0]
+    assert pruning.observation_counts(off, depths, statics, poses, intr, 0.05, 0.02)[0].tolist() == [1]

@@ -91,20 +91,6 @@ def observation_counts(
     return consistent, checkable
 
 
-def count_consistent_observations(
-    means: Tensor,
-    depths: Sequence[Tensor],
-    statics: Sequence[Tensor],
-    poses_c2w: Sequence[Tensor],
-    intr: Intrinsics,
-    tolerance: float,
-    tolerance_quad: float = 0.0,
-) -> Tensor:
-    """``[N] long`` number of keyframes in which each point ``means [N, 3]`` is consistently observed
-    (:func:`observation_counts`' first count)."""
-    return observation_counts(means, depths, statics, poses_c2w, intr, tolerance, tolerance_quad)[0]
-
-
 def recheck_observations(
     means: Tensor,
     candidates: Tensor,
