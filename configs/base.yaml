@@ -48,10 +48,8 @@ masks:  # motion masks (dgslam.masks), paper 3.2
   propagate: true  # carry the window keyframes' dynamic labels (with their ages, see propagate_max_age) onto surfaces of keyframe i still where they were (our addition, dgslam/masks/propagate.py); false = the paper's mask
   propagate_tolerance: 0.06  # dimensionless fraction of the warped depth; |D_j - z_ij| within it counts as the same surface
   propagate_max_age: 8  # keyframes; a carried label lives at most this many keyframes past its last direct evidence
-  every_frame: false  # SLAM loop: give every frame (not only keyframes) its motion mask, warped from its constant-velocity predicted pose, for the online pose-only BA, and re-judge its anchor keyframe against it; false = the semantic prior only (with frontend.refill the final poses barely differ: balloon 0.69 vs 0.68 cm, crowd 1.63 vs 1.51, at about 0.2 s a frame)
   refresh_previous: true  # SLAM loop: when a keyframe is added, re-judge the last `window` keyframes with it as a later associated keyframe (masks only grow); false = each keyframe's mask is final when made
   dilation: 0  # pixels; radius of the square dilation of the fused mask (full resolution)
-  ba_reduce: mean  # 1/8-resolution static weight of a cell: fraction of static pixels (mean) or 1 only if all are static (min)
   semantic:  # the semantic prior M_sg
     provider: none  # semantic prior: none|auto (precomputed if the folder exists, else mediapipe if set up, else none, with one warning)|precomputed|synthetic|mediapipe
     folder: semantic_mask  # precomputed: folder of label maps, relative to the sequence folder (absolute paths are kept)
@@ -149,8 +147,6 @@ tracking:  # fine Gaussian tracking (dgslam.tracking), paper 3.3
   gn_edge_ratio: 0.05  # gauss_newton: a rendered depth step between neighbours above this fraction of the depth is an occlusion edge (no Jacobian there)
   exposure: true  # gauss_newton: estimate the frame's affine brightness exp(a) C + b against the map (auto-exposure); false = none
   exposure_prior: 0.01  # gauss_newton: ridge weight pulling (a, b) towards their starting values (the last keyframe's)
-  write_back: init  # with the front end: init = the refined keyframe pose is the front end's new value, which its later BAs may move; pin = those BAs hold it fixed (the map's evidence wins), when the pixel evidence suffices (pin_min_reliable)
-  pin_min_reliable: 0.5  # write_back pin: a refined pose is pinned only when at least this fraction of the image was static and reliable (else it is written back as init)
   fusion: evidence  # with the front end: evidence = the fine pose is followed from the coarse one only as far as the front end's flow residual of the keyframe allows (fusion_flow_tolerance; Frontend.pose_cost); fine = an accepted fine pose replaces the coarse one (the paper's fixed order)
   fusion_steps: 4  # evidence: points tried on the geodesic coarse -> fine (t = 1, (n-1)/n, ..., 1/n; up to 2 renders each)
   fusion_flow_tolerance: 0.1  # evidence: the keyframe's weighted flow residual may rise by at most this fraction over its value at the coarse pose
@@ -179,8 +175,6 @@ mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   adaptive_iters: true  # per-keyframe iterations from how new the view is (its novelty: the fraction of its static pixels with depth where the map's accumulated opacity is below add_opacity_threshold): min_iters + (iters - min_iters) * min(1, novelty / novelty_full); false = always `iters` (the paper's value, the ceiling)
   min_iters: 10  # adaptive_iters: iterations of a keyframe the map already covers
   novelty_full: 0.2  # adaptive_iters: novelty at and above which a keyframe gets all `iters`
-  skip_novelty: 0.0  # a keyframe whose novelty is below this is not mapped at all (no adding, optimisation or pruning; the map keeps it out of its windows), unless the last skip_max_run keyframes were skipped too; 0 = map every keyframe
-  skip_max_run: 2  # skip_novelty: at most this many keyframes in a row are skipped
   frames_per_iter: 1  # window keyframes rendered per iteration (taken round-robin, the current keyframe first)
   window_overlap: 2  # earlier keyframes with the largest overlap added to the window (besides the current and last one)
   keyframes_in_memory: 100  # keyframes whose colour and depth stay in memory (the most recently used); the others' go to disk (RUN_DIR/spill/, written once, read back when a window or the outputs need them: dgslam/mapping/keyframe_store.py), so a long run's memory does not grow with its length; raised to at least max(2 + window_overlap, recheck_window) + 1 (what one mapping step touches); 0 = all in memory
@@ -228,14 +222,10 @@ mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   recheck_unchecked_neutral: false  # true = a keyframe that cannot check a point (masked there, occluded, out of view, no depth) counts neither way: a point needs min(recheck_min_observations, its checking keyframes, at least 1) consistent observations, and is removed when a keyframe sees through it; false = recheck_min_observations consistent observations whatever the views
   exposure: true  # a per-keyframe affine brightness exp(a) C + b (auto-exposure), started from fine tracking's estimate and optimised with the map; the first keyframe's is fixed (the map's colour scale); false = none
   lr_exposure: 0.01  # Adam step size of the keyframes' exposure (a, b)
-  defer_until_kept: false  # with the front end: true = map a keyframe only once the front end has kept it (its redundancy check at the next keyframe; dropped ones are never mapped); false = map every keyframe the front end admits (the default: the front end drops keyframes by flow distance, which is about poses, not map coverage; mapping only the kept ones lost walking_xyz completion 85 -> 59 %, BENCHMARKS.md)
   trust: true  # per-pixel trust weights on the L1 terms (dgslam.mapping.trust): keyframe blur against the window, and a pixel's render residual against the same point's residuals in the other window keyframes
   trust_sigma: 0.1  # trust: residual excess (intensity in [0, 1]) over the other views' median at which a pixel's weight halves (Cauchy)
   trust_blur_power: 1.0  # trust: a keyframe's weight is min(1, sharpness / window median) to this power (0 = no blur weight)
   trust_radius: 1  # trust: pixels; a distrusted pixel's neighbours within this radius take its weight (min filter; 0 = none)
-  final_refine_iters: 0  # after the run: iterations of a joint refinement of every keyframe pose and the map (Mapper.refine_jointly, one keyframe per iteration); the refined poses replace the front end's before the trajectory filler; 0 = off
-  final_refine_lr_translation: 0.0005  # final refinement: Adam step size of the keyframes' translation twists, metres
-  final_refine_lr_rotation: 0.0005  # final refinement: Adam step size of the keyframes' rotation twists, radians
 render:  # the rasterizer (dgslam.render)
   backend: auto  # auto: gsplat on CUDA, cpu kernel on CPU
   near: 0.01  # metres; Gaussians closer than this to the camera are culled

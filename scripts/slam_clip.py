@@ -26,7 +26,7 @@ from dgslam.eval.ate import ate  # noqa: E402
 from dgslam.eval.trajectory import Trajectory  # noqa: E402
 from dgslam.slam.bench import ROOT, TUM_OVERRIDES  # noqa: E402
 from dgslam.slam.config import load_slam_config  # noqa: E402
-from dgslam.slam.pipeline import DGSLAM  # noqa: E402
+from dgslam.slam.system import DGSLAM  # noqa: E402
 
 
 def main(argv=None) -> int:

@@ -17,7 +17,7 @@ from dgslam.masks.depth_warp import (
     depth_warp_mask_reference,
     relative_pose,
 )
-from dgslam.masks.fusion import dilate, dilate_reference, fuse_masks, static_weight_at
+from dgslam.masks.fusion import dilate, dilate_reference, fuse_masks
 from dgslam.masks.generator import MotionMaskGenerator
 
 INTR = Intrinsics(fx=50.0, fy=50.0, cx=31.5, cy=23.5, width=64, height=48)
@@ -242,27 +242,6 @@ def test_fast_matches_slow_reference(sampling, radius, combine, residual, fg):
     assert torch.equal(fast, slow)
 
 
-def test_static_weight_at():
-    m = torch.zeros(16, 24, dtype=torch.bool)
-    m[0:8, 0:4] = True  # half of cell (0, 0) dynamic
-    m[9, 9] = True  # one pixel of cell (1, 1)
-    w = static_weight_at(m, 8, "mean")
-    assert w.shape == (2, 3)
-    assert w[0, 0] == 0.5 and torch.isclose(w[1, 1], torch.tensor(63 / 64)) and w[0, 1] == 1.0
-    wmin = static_weight_at(m, 8, "min")
-    assert wmin.tolist() == [[0.0, 1.0, 1.0], [1.0, 0.0, 1.0]]
-    # a size that is not a multiple of the factor: partial cells judged on their own pixels
-    g = torch.Generator().manual_seed(1)
-    m = torch.rand(19, 21, generator=g) > 0.7
-    w = static_weight_at(m, 8, "mean")
-    assert w.shape == (3, 3)
-    for a in range(3):
-        for b in range(3):
-            cell = m[8 * a:8 * a + 8, 8 * b:8 * b + 8]
-            assert torch.isclose(w[a, b], (~cell).float().mean())
-            assert static_weight_at(m, 8, "min")[a, b] == float(not cell.any())
-
-
 def test_generator_window_semantic_and_switches():
     T = pose()
     box_now, box_then = (1.5, -0.6, -0.2, -0.3, 0.3), (1.5, 0.3, 0.7, -0.3, 0.3)
@@ -291,8 +270,6 @@ def test_generator_window_semantic_and_switches():
     gen_rel = MotionMaskGenerator(MasksConfig(residual="relative", e_th_relative=0.5), INTR)
     assert gen_rel.threshold == 0.5
     assert torch.equal(gen_rel.keyframe_mask(D_i.float(), T, [(D_then.float(), T)]).warp, gt)  # 1.5/1.5 = 1 > 0.5
-    w = gen2.static_weight(gt)
-    assert w.shape == (6, 8) and torch.equal(w, static_weight_at(gt, 8, "mean"))
 
 
 def test_generator_rejects_bad_shapes():

@@ -9,7 +9,7 @@ import torch
 
 from dgslam.geometry import se3
 from dgslam.slam.config import SLAMConfig
-from dgslam.slam.pipeline import DGSLAM
+from dgslam.slam.system import DGSLAM
 from dgslam.tracking.fine import TrackingResult
 
 

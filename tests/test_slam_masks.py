@@ -6,7 +6,7 @@ import torch
 
 from dgslam.data.frame import Frame
 from dgslam.slam.config import load_slam_config
-from dgslam.slam.pipeline import DGSLAM
+from dgslam.slam.system import DGSLAM
 from tests.test_masks import INTR, WALL, pose, render
 
 BOX_A = (1.5, -0.6, -0.2, -0.3, 0.3)

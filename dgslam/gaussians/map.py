@@ -240,6 +240,25 @@ class GaussianMap:
     def state_dict(self) -> dict:
         return {"format_version": _FORMAT_VERSION, "params": {k: v.detach().cpu() for k, v in self._params.items()}}
 
+    def checkpoint_state(self) -> dict:
+        """The parameters on their device and the attached optimiser's state (a run's checkpoint)."""
+        return {"format_version": _FORMAT_VERSION, "params": {k: v.detach() for k, v in self._params.items()},
+                "optimizer": None if self.optimizer is None else self.optimizer.state_dict()}
+
+    @classmethod
+    def from_checkpoint_state(cls, state: dict, lrs: Mapping[str, float], device: torch.device | str | None = None
+                              ) -> "GaussianMap":
+        """The map of :meth:`checkpoint_state`, with an Adam (:meth:`make_optimizer` with ``lrs``) in its saved state."""
+        if state.get("format_version") != _FORMAT_VERSION:
+            raise ValueError(f"Gaussian map state of format {state.get('format_version')}; this dgslam reads "
+                             f"format {_FORMAT_VERSION}")
+        params = state["params"]
+        gmap = cls(**params, device=device if device is not None else params["means"].device,
+                   dtype=params["means"].dtype)
+        if state["optimizer"] is not None:
+            gmap.make_optimizer(lrs).load_state_dict(state["optimizer"])
+        return gmap
+
     def save(self, path: str | os.PathLike, include_optimizer: bool = False) -> None:
         """Write the parameters (and optionally the attached optimizer's state) to ``path`` atomically (torch.save)."""
         data = self.state_dict()

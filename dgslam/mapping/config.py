@@ -12,8 +12,6 @@ class MappingConfig:
     adaptive_iters: bool = True  # per-keyframe iterations from how new the view is (its novelty: the fraction of its static pixels with depth where the map's accumulated opacity is below add_opacity_threshold): min_iters + (iters - min_iters) * min(1, novelty / novelty_full); false = always `iters` (the paper's value, the ceiling)
     min_iters: int = 10  # adaptive_iters: iterations of a keyframe the map already covers
     novelty_full: float = 0.2  # adaptive_iters: novelty at and above which a keyframe gets all `iters`
-    skip_novelty: float = 0.0  # a keyframe whose novelty is below this is not mapped at all (no adding, optimisation or pruning; the map keeps it out of its windows), unless the last skip_max_run keyframes were skipped too; 0 = map every keyframe
-    skip_max_run: int = 2  # skip_novelty: at most this many keyframes in a row are skipped
     frames_per_iter: int = 1  # window keyframes rendered per iteration (taken round-robin, the current keyframe first)
     window_overlap: int = 2  # earlier keyframes with the largest overlap added to the window (besides the current and last one)
     keyframes_in_memory: int = 100  # keyframes whose colour and depth stay in memory (the most recently used); the others' go to disk (RUN_DIR/spill/, written once, read back when a window or the outputs need them: dgslam/mapping/keyframe_store.py), so a long run's memory does not grow with its length; raised to at least max(2 + window_overlap, recheck_window) + 1 (what one mapping step touches); 0 = all in memory
@@ -61,11 +59,7 @@ class MappingConfig:
     recheck_unchecked_neutral: bool = False  # true = a keyframe that cannot check a point (masked there, occluded, out of view, no depth) counts neither way: a point needs min(recheck_min_observations, its checking keyframes, at least 1) consistent observations, and is removed when a keyframe sees through it; false = recheck_min_observations consistent observations whatever the views
     exposure: bool = True  # a per-keyframe affine brightness exp(a) C + b (auto-exposure), started from fine tracking's estimate and optimised with the map; the first keyframe's is fixed (the map's colour scale); false = none
     lr_exposure: float = 0.01  # Adam step size of the keyframes' exposure (a, b)
-    defer_until_kept: bool = False  # with the front end: true = map a keyframe only once the front end has kept it (its redundancy check at the next keyframe; dropped ones are never mapped); false = map every keyframe the front end admits (the default: the front end drops keyframes by flow distance, which is about poses, not map coverage; mapping only the kept ones lost walking_xyz completion 85 -> 59 %, BENCHMARKS.md)
     trust: bool = True  # per-pixel trust weights on the L1 terms (dgslam.mapping.trust): keyframe blur against the window, and a pixel's render residual against the same point's residuals in the other window keyframes
     trust_sigma: float = 0.1  # trust: residual excess (intensity in [0, 1]) over the other views' median at which a pixel's weight halves (Cauchy)
     trust_blur_power: float = 1.0  # trust: a keyframe's weight is min(1, sharpness / window median) to this power (0 = no blur weight)
     trust_radius: int = 1  # trust: pixels; a distrusted pixel's neighbours within this radius take its weight (min filter; 0 = none)
-    final_refine_iters: int = 0  # after the run: iterations of a joint refinement of every keyframe pose and the map (Mapper.refine_jointly, one keyframe per iteration); the refined poses replace the front end's before the trajectory filler; 0 = off
-    final_refine_lr_translation: float = 0.0005  # final refinement: Adam step size of the keyframes' translation twists, metres
-    final_refine_lr_rotation: float = 0.0005  # final refinement: Adam step size of the keyframes' rotation twists, radians

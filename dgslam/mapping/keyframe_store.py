@@ -66,6 +66,21 @@ class KeyframeStore(MutableMapping):
         """Keyframes whose images are in memory now."""
         return len(self._loaded)
 
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        """Every keyframe's fields (images None where spilled: their files stay in ``folder``) and the store's
+        bookkeeping."""
+        return {"keyframes": [(kf.frame_index, kf.rgb, kf.depth, kf.static, kf.pose_c2w, kf.exposure)
+                              for kf in self._kf.values()],
+                "loaded": list(self._loaded), "written": sorted(self._written), "loads": self.loads}
+
+    def load_state_dict(self, state: dict) -> None:
+        self._kf = {int(k): MapKeyframe(int(k), rgb, depth, static, pose, tuple(expo))
+                    for k, rgb, depth, static, pose, expo in state["keyframes"]}
+        self._loaded = OrderedDict((int(k), None) for k in state["loaded"])
+        self._written = set(int(k) for k in state["written"])
+        self.loads = int(state["loads"])
+
     # ------------------------------------------------------------------ spilling
     def _path(self, k: int) -> Path:
         if self.folder is None:

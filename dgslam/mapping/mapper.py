@@ -5,8 +5,7 @@ per raw parameter, learning rates from ``mapping.lr_*``) and the keyframes it ha
 (:meth:`Mapper.map_keyframe`):
 
 0. the render of the current map at this keyframe gives its novelty (the fraction of static pixels the map does not
-   cover, :func:`dgslam.mapping.adding.novelty`); with ``mapping.skip_novelty`` a keyframe the map already
-   explains is not mapped at all (at most ``skip_max_run`` in a row);
+   cover, :func:`dgslam.mapping.adding.novelty`);
 1. adaptive adding from that render (:mod:`dgslam.mapping.adding`); on the first keyframe this is the
    initialisation (every static pixel is a candidate, radius times ``first_radius_factor``);
 2. iterations of paper eq. 11 over the window (current, last and most overlapping keyframes): ``mapping.iters``
@@ -29,7 +28,7 @@ import torch
 
 from dgslam.gaussians.map import GaussianMap
 from dgslam.geometry.camera import Intrinsics
-from dgslam.geometry.se3 import inverse, orthonormalize, se3_exp
+from dgslam.geometry.se3 import inverse
 from dgslam.mapping import adding, pruning, trust
 from dgslam.mapping.config import MappingConfig
 from dgslam.mapping.keyframe_store import KeyframeStore
@@ -58,7 +57,6 @@ class MappingStats:
     pruned_recheck: int = 0
     novelty: float = 1.0  # fraction of the keyframe's static pixels the map did not cover before (adding.novelty)
     iters: int = 0  # optimisation iterations run
-    skipped: bool = False  # mapping.skip_novelty: not mapped (nothing else in these stats is set)
     loss_first: float = float("nan")
     loss_last: float = float("nan")
     num_gaussians: int = 0
@@ -101,7 +99,6 @@ class Mapper:
         self.order: list[int] = []  # frame indices of mapped keyframes, in order
         self.cap_warned = 0
         self._exposure: dict[int, Tensor] = {}  # frame index -> [2] (a, b) of the keyframe's affine brightness
-        self._skip_run = 0  # keyframes skipped in a row
 
     @staticmethod
     def _resident_keyframes(cfg: MappingConfig) -> int:
@@ -119,6 +116,26 @@ class Mapper:
         """``color [3, h, w]`` (a render) as keyframe ``frame_index`` saw it: ``exp(a) color + b``."""
         e = self._exposure.get(frame_index)
         return apply_exposure(color, None if e is None else e.to(color.device, color.dtype))
+
+    # ------------------------------------------------------------------ checkpoints
+    STATE_VERSION = 1
+
+    def state_dict(self) -> dict:
+        """The mapper's explicit state: the map with its optimiser, the keyframes, exposures and counters."""
+        return {"version": self.STATE_VERSION, "gmap": self.gmap.checkpoint_state(), "birth": self.birth,
+                "keyframes": self.keyframes.state_dict(), "order": list(self.order), "cap_warned": self.cap_warned,
+                "exposure": dict(self._exposure)}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state.get("version") != self.STATE_VERSION:
+            raise ValueError(f"mapper state of version {state.get('version')}; this dgslam reads version "
+                             f"{self.STATE_VERSION}")
+        self.gmap = GaussianMap.from_checkpoint_state(state["gmap"], learning_rates(self.cfg), self.device)
+        self.birth = state["birth"]
+        self.keyframes.load_state_dict(state["keyframes"])
+        self.order = [int(k) for k in state["order"]]
+        self.cap_warned = state["cap_warned"]
+        self._exposure = dict(state["exposure"])
 
     # ------------------------------------------------------------------ bookkeeping
     def __len__(self) -> int:
@@ -166,13 +183,6 @@ class Mapper:
             with torch.no_grad():
                 render0 = self.render(kf.pose_c2w)
             stats.novelty = adding.novelty(render0.alpha, kf.depth, kf.static, cfg.add_opacity_threshold)
-            if stats.novelty < cfg.skip_novelty and self._skip_run < cfg.skip_max_run:
-                self._skip_run += 1
-                stats.skipped = True
-                stats.num_gaussians = len(self.gmap)
-                log.debug("keyframe %d not mapped: novelty %.3f < mapping.skip_novelty", kf.frame_index, stats.novelty)
-                return stats
-        self._skip_run = 0
         self.keyframes[kf.frame_index] = kf
         if self.cfg.exposure and counter > 0:  # the first keyframe fixes the colour scale of the map (gauge)
             self._exposure[kf.frame_index] = torch.tensor(kf.exposure, dtype=torch.float64)
@@ -306,52 +316,6 @@ class Mapper:
             stats.loss_last = total
         for f, e in expo.items():
             self._exposure[f] = e.detach().to("cpu", torch.float64)
-
-    def refine_jointly(self, frame_ids: list[int], iters: int, lr_translation: float, lr_rotation: float) -> dict[int, Tensor]:
-        """Joint refinement of keyframe poses and the map (a photometric bundle adjustment over the finished map).
-
-        ``iters`` iterations; each renders one keyframe of ``frame_ids`` (round robin) at ``exp(xi_k) T_cw,k`` and steps
-        paper eq. 11 (with the keyframe's exposure and trust weights) w.r.t. the map and ``xi_k`` (Adam, step sizes
-        ``lr_translation`` m / ``lr_rotation`` rad). The first keyframe of the map stays fixed (the gauge). Returns
-        ``{frame index: refined camera-to-world [4, 4] float64}`` and stores them in the keyframes.
-        """
-        cfg = self.cfg
-        ids = [k for k in frame_ids if k in self.keyframes]
-        if len(ids) < 2 or iters <= 0 or len(self.gmap) == 0:
-            return {}
-        gauge = self.order[0]
-        kfs = [self.keyframes.meta(k) for k in ids]  # images read per iteration (they may be on disk)
-        dev, dt = self.device, self.gmap.dtype
-        T0 = {kf.frame_index: inverse(kf.pose_c2w).to(dev, dt) for kf in kfs}
-        xi = {kf.frame_index: torch.zeros(6, dtype=dt, device=dev, requires_grad=True) for kf in kfs
-              if kf.frame_index != gauge}
-        popt = torch.optim.Adam([{"params": [x], "lr": 1.0} for x in xi.values()])
-        scale = torch.tensor([lr_translation] * 3 + [lr_rotation] * 3, dtype=dt, device=dev)
-        expo = {f: e.to(dev, dt) for f, e in self._exposure.items()}
-        opt = self.gmap.optimizer
-        weights = {}
-        for it in range(iters):
-            f = kfs[it % len(kfs)].frame_index
-            if it % len(kfs) == 0 and cfg.trust:  # every pass; trust compares every pair, so it is left out beyond 8 keyframes
-                weights = self._trust_weights([self.keyframes[k] for k in ids], expo) if len(kfs) <= 8 else {}
-            kf = self.keyframes[f]
-            opt.zero_grad(set_to_none=True)
-            popt.zero_grad(set_to_none=True)
-            T = T0[f] if f not in xi else se3_exp(xi[f] * scale) @ T0[f]
-            out = render_from_config(self.gmap, self.intr, T, self.render_cfg)
-            loss, _ = mapping_loss(apply_exposure(out.color, expo.get(f)), out.depth, kf.rgb, kf.depth, kf.static, cfg.w_color, cfg.w_ssim, cfg.w_depth,
-                                   cfg.ssim_window, cfg.ssim_sigma, weight=weights.get(f))
-            loss.backward()
-            opt.step()
-            popt.step()
-        out = {}
-        for kf in kfs:
-            f = kf.frame_index
-            if f in xi:
-                T = se3_exp(xi[f].detach() * scale) @ T0[f]
-                kf.pose_c2w = orthonormalize(inverse(T.to(torch.float64).cpu()))
-            out[f] = kf.pose_c2w
-        return out
 
     @torch.no_grad()
     def _trust_weights(self, window: list[MapKeyframe], expo: dict[int, Tensor]) -> dict[int, Tensor]:

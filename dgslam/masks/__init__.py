@@ -6,5 +6,5 @@
 * :mod:`dgslam.masks.semantic`: semantic-prior providers.
 """
 from dgslam.masks.depth_warp import WarpResult, depth_warp_mask  # noqa: F401
-from dgslam.masks.fusion import dilate, fuse_masks, static_weight_at  # noqa: F401
+from dgslam.masks.fusion import dilate, fuse_masks  # noqa: F401
 from dgslam.masks.generator import MaskResult, MotionMaskGenerator  # noqa: F401

@@ -36,8 +36,6 @@ class MasksConfig:
     propagate: bool = True  # carry the window keyframes' dynamic labels (with their ages, see propagate_max_age) onto surfaces of keyframe i still where they were (our addition, dgslam/masks/propagate.py); false = the paper's mask
     propagate_tolerance: float = 0.06  # dimensionless fraction of the warped depth; |D_j - z_ij| within it counts as the same surface
     propagate_max_age: int = 8  # keyframes; a carried label lives at most this many keyframes past its last direct evidence
-    every_frame: bool = False  # SLAM loop: give every frame (not only keyframes) its motion mask, warped from its constant-velocity predicted pose, for the online pose-only BA, and re-judge its anchor keyframe against it; false = the semantic prior only (with frontend.refill the final poses barely differ: balloon 0.69 vs 0.68 cm, crowd 1.63 vs 1.51, at about 0.2 s a frame)
     refresh_previous: bool = True  # SLAM loop: when a keyframe is added, re-judge the last `window` keyframes with it as a later associated keyframe (masks only grow); false = each keyframe's mask is final when made
     dilation: int = 0  # pixels; radius of the square dilation of the fused mask (full resolution)
-    ba_reduce: Literal["mean", "min"] = "mean"  # 1/8-resolution static weight of a cell: fraction of static pixels (mean) or 1 only if all are static (min)
     semantic: SemanticConfig = field(default_factory=SemanticConfig)  # the semantic prior M_sg

@@ -5,7 +5,6 @@ Example::
     gen = MotionMaskGenerator(cfg.masks, intrinsics, device)
     res = gen.keyframe_mask(depth_i, pose_i, [(depth_j, pose_j), ...], semantic_i)
     res.fused                  # [H, W] bool, True = dynamic: drop from tracking, mapping, adding
-    gen.static_weight(res.fused)  # [H/8, W/8] in [0, 1]: multiply into the BA confidence weights
 """
 from __future__ import annotations
 
@@ -18,7 +17,7 @@ import torch
 from dgslam.geometry.camera import Intrinsics
 from dgslam.masks.config import MasksConfig
 from dgslam.masks.depth_warp import depth_warp_mask
-from dgslam.masks.fusion import fuse_masks, static_weight_at
+from dgslam.masks.fusion import fuse_masks
 from dgslam.masks.propagate import as_ages, propagate_labels
 from dgslam.masks.segments import depth_segments, fill_labelled
 
@@ -177,7 +176,3 @@ class MotionMaskGenerator:
         fused = fuse_masks(warp, sem, self.cfg.dilation)
         ages = torch.where(sem, torch.zeros_like(ages), ages)
         return MaskResult(warp=warp, semantic=sem, fused=fused, votes=votes, age=ages)
-
-    def static_weight(self, mask: Tensor, factor: int = 8) -> Tensor:
-        """``[ceil(H/f), ceil(W/f)]`` static weight in [0, 1] for the BA (``masks.ba_reduce``)."""
-        return static_weight_at(_as_tensor(mask, self.device), factor, self.cfg.ba_reduce)

@@ -125,8 +125,8 @@ class RunWriter:
             self.write_trajectory(t, P)
             if loop_s is not None:
                 self.metrics.setdefault("trace", []).append(
-                    [n, round(loop_s, 3), round(current_memory_mb(), 1), int(slam.map_size), len(slam.kf_order)])
-            self.write_metrics(frames=n, keyframes=len(slam.kf_order), num_gaussians=slam.map_size, partial=True,
+                    [n, round(loop_s, 3), round(current_memory_mb(), 1), int(slam.map_size), slam.num_keyframes])
+            self.write_metrics(frames=n, keyframes=slam.num_keyframes, num_gaussians=slam.map_size, partial=True,
                                **slam.loss_summary())
 
     def _write_partial(self, slam) -> None:
@@ -134,8 +134,9 @@ class RunWriter:
         if slam is not None and slam.num_frames:
             t, P = slam.current_trajectory()
             self.write_trajectory(t, P)
-            if len(slam.mapper):
-                slam.mapper.gmap.export_ply(self.dir / "map.ply")
+            view = slam.map_view()
+            if view.size:
+                view.gmap.export_ply(self.dir / "map.ply")
 
     def failed(self, slam, exc: BaseException) -> None:
         """Write what was done before ``exc``: the online trajectory, the map so far, the error."""
@@ -163,12 +164,12 @@ class RunWriter:
         if slam is not None:
             self.write_metrics(**slam.loss_summary())
         self.write_metrics(status="interrupted", partial=True, frames=n,
-                           keyframes=0 if slam is None else len(slam.kf_order),
+                           keyframes=0 if slam is None else slam.num_keyframes,
                            num_gaussians=0 if slam is None else slam.map_size)
         log.warning("run interrupted after %d frames: partial outputs written to %s", n, self.dir)
 
     def final(self, result, frames: int, loop_s: float) -> None:
-        """Write every output of a finished run (``result``: :class:`dgslam.slam.pipeline.SLAMResult`; ``loop_s``: seconds of SLAM, outputs excluded)."""
+        """Write every output of a finished run (``result``: :class:`dgslam.slam.result.SLAMResult`; ``loop_s``: seconds of SLAM, outputs excluded)."""
         cfg = self.cfg
         self.write_trajectory(result.timestamps, result.poses)
         kf_t = result.timestamps[result.keyframe_indices] if result.keyframe_indices else np.zeros(0)
@@ -209,7 +210,7 @@ class RunWriter:
                 "pruned_rules": sum(m.pruned_rules for m in mp), "pruned_faded": sum(m.pruned_faded for m in mp),
                 "pruned_recheck": sum(m.pruned_recheck for m in mp),
                 "cap_reached": mapper.cap_warned > 0,
-                "skipped": sum(m.skipped for m in mp), "iters": sum(m.iters for m in mp),
+                "iters": sum(m.iters for m in mp),
                 "novelty": [round(m.novelty, 4) for m in mp],
                 "keyframes_resident": mapper.keyframes.resident, "keyframe_loads": mapper.keyframes.loads,
             },

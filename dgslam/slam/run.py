@@ -21,7 +21,7 @@ from dgslam.config import ConfigError
 from dgslam.slam import checkpoint, resolution
 from dgslam.slam.config import SLAMConfig, load_slam_config
 from dgslam.slam.outputs import RunWriter
-from dgslam.slam.pipeline import DGSLAM
+from dgslam.slam.system import DGSLAM
 from dgslam.slam.runlock import RunFolderLock
 from dgslam.slam.worker import MappingWorkerError
 from dgslam.utils.cli import resolve_device
@@ -156,7 +156,7 @@ def _run_locked(cfg: SLAMConfig, device: torch.device, progress: bool, sequence,
         setup["kernel_s"] = time.perf_counter() - t1
         writer.write_metrics(sequence=str(seq.path), frames_total=len(seq), device=str(device),
                              resolution=[slam.intr.width, slam.intr.height],
-                             map_resolution=[slam.mapper.intr.width, slam.mapper.intr.height],
+                             map_resolution=[slam.map_intr.width, slam.map_intr.height],
                              setup_s=time.perf_counter() - t_setup, setup=setup,
                              threads={"pipelined": cfg.slam.pipelined, "tracking": slam.threads.tracking,
                                       "mapping": slam.threads.mapping})
@@ -181,7 +181,7 @@ def _run_locked(cfg: SLAMConfig, device: torch.device, progress: bool, sequence,
                     break
                 if bar is not None:
                     el = time.perf_counter() - t0
-                    bar.set_postfix(fps=f"{(slam.num_frames - n0) / max(el, 1e-9):.2f}", kf=len(slam.kf_order),
+                    bar.set_postfix(fps=f"{(slam.num_frames - n0) / max(el, 1e-9):.2f}", kf=slam.num_keyframes,
                                     gaussians=slam.map_size, refresh=False)
                     bar.update(1)
         if stop.requested:
@@ -261,7 +261,7 @@ def write_run_report(run_dir: Path) -> None:
 class CheckpointSaver:
     """Takes a checkpoint of the run every ``output.checkpoint_every`` keyframes (and on request: Ctrl-C).
 
-    The commit runs on the mapping worker after the map has caught up with the frames (dgslam.slam.pipeline.DGSLAM.
+    The commit runs on the mapping worker after the map has caught up with the frames (dgslam.slam.system.DGSLAM.
     checkpoint), so in a pipelined run the loop does not wait for it.
     """
 

@@ -32,8 +32,6 @@ class TrackingConfig:
     gn_edge_ratio: float = 0.05  # gauss_newton: a rendered depth step between neighbours above this fraction of the depth is an occlusion edge (no Jacobian there)
     exposure: bool = True  # gauss_newton: estimate the frame's affine brightness exp(a) C + b against the map (auto-exposure); false = none
     exposure_prior: float = 0.01  # gauss_newton: ridge weight pulling (a, b) towards their starting values (the last keyframe's)
-    write_back: Literal["init", "pin"] = "init"  # with the front end: init = the refined keyframe pose is the front end's new value, which its later BAs may move; pin = those BAs hold it fixed (the map's evidence wins), when the pixel evidence suffices (pin_min_reliable)
-    pin_min_reliable: float = 0.5  # write_back pin: a refined pose is pinned only when at least this fraction of the image was static and reliable (else it is written back as init)
     fusion: Literal["fine", "evidence"] = "evidence"  # with the front end: evidence = the fine pose is followed from the coarse one only as far as the front end's flow residual of the keyframe allows (fusion_flow_tolerance; Frontend.pose_cost); fine = an accepted fine pose replaces the coarse one (the paper's fixed order)
     fusion_steps: int = 4  # evidence: points tried on the geodesic coarse -> fine (t = 1, (n-1)/n, ..., 1/n; up to 2 renders each)
     fusion_flow_tolerance: float = 0.1  # evidence: the keyframe's weighted flow residual may rise by at most this fraction over its value at the coarse pose

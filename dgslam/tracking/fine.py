@@ -32,6 +32,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import Optional
 
 import torch
 
@@ -47,6 +48,19 @@ from dgslam.tracking.jacobian import render_pose_jacobian
 
 Tensor = torch.Tensor
 log = logging.getLogger("dgslam.tracking")
+
+
+@dataclass(frozen=True)
+class FinePixels:
+    """The pixels one fine tracking call took its cost over (at the tracker's resolution ``h x w``): rgb ``[3, h, w]``,
+    depth ``[h, w]`` metres, the reliable static ``mask`` and its ``depth_mask`` part (``[h, w]`` bool), and the depth
+    bias (metres) it subtracted."""
+
+    rgb: Tensor
+    depth: Tensor
+    mask: Tensor
+    depth_mask: Tensor
+    bias: float
 
 
 @dataclass
@@ -90,8 +104,6 @@ class FineTracker:
         self.render_cfg = render_cfg
         self.intr = intr
         self.device = device
-        self.depth_bias = 0.0  # metres; the map's rendered-minus-sensor depth at its last keyframe (measure_depth_bias)
-        self._last = None  # (rgb, depth, mask, depth_mask, bias) of the last track that got a reliable mask (cost())
 
     def _reliable(self, alpha: Tensor, rendered_depth: Tensor, depth: Tensor, static: Tensor) -> Tensor:
         """``[h, w]`` bool: static, opaque enough (``tracking.opacity_threshold``, paper eq. 8) and, with
@@ -125,17 +137,34 @@ class FineTracker:
         return float((out.depth - depth)[ok].median())
 
     def track(self, gmap: GaussianMap, rgb: Tensor, depth: Tensor, static: Tensor, pose_c2w: Tensor,
-              frame_index: int = -1, exposure: tuple[float, float] = (0.0, 0.0)) -> TrackingResult:
+              frame_index: int = -1, exposure: tuple[float, float] = (0.0, 0.0), depth_bias: float = 0.0
+              ) -> TrackingResult:
         """Refine ``pose_c2w [4, 4]`` (coarse camera-to-world) on ``rgb [3, h, w]``, ``depth [h, w]`` (metres, 0
         invalid), ``static [h, w]`` bool. ``exposure``: the starting ``(a, b)`` of the frame's affine brightness
-        (``tracking.exposure``; e.g. the last keyframe's), ignored by the Adam solver."""
+        (``tracking.exposure``; e.g. the last keyframe's), ignored by the Adam solver. ``depth_bias``: metres, the
+        map's rendered-minus-sensor depth (:meth:`measure_depth_bias`), subtracted with
+        ``tracking.depth_bias_correction``."""
+        return self.track_pixels(gmap, rgb, depth, static, pose_c2w, frame_index, exposure, depth_bias)[0]
+
+    def track_pixels(self, gmap: GaussianMap, rgb: Tensor, depth: Tensor, static: Tensor, pose_c2w: Tensor,
+                     frame_index: int = -1, exposure: tuple[float, float] = (0.0, 0.0), depth_bias: float = 0.0
+                     ) -> tuple[TrackingResult, Optional[FinePixels]]:
+        """:meth:`track`, and the pixels its cost was taken over (None when it stopped before it had a reliable mask),
+        for :meth:`cost` at other poses."""
         cfg = self.cfg
         coarse = pose_c2w.detach().to(torch.float64).cpu()
-        self._last = None
         if len(gmap) == 0:
-            return self._fallback(coarse, "the map is empty", frame_index)
+            return self._fallback(coarse, "the map is empty", frame_index), None
+        bias = depth_bias if cfg.depth_bias_correction else 0.0
         if cfg.solver == "gauss_newton":
-            return self._track_gauss_newton(gmap, rgb, depth, static, coarse, frame_index, exposure)
+            return self._track_gauss_newton(gmap, rgb, depth, static, coarse, frame_index, exposure, bias)
+        return self._track_adam(gmap, rgb, depth, static, coarse, frame_index, bias)
+
+    def _track_adam(self, gmap: GaussianMap, rgb: Tensor, depth: Tensor, static: Tensor, coarse: Tensor,
+                    frame_index: int, bias: float) -> tuple[TrackingResult, Optional[FinePixels]]:
+        """``tracking.solver: adam``: the paper's first-order scheme (module docstring)."""
+        cfg = self.cfg
+        pixels = None
         dt, dev = gmap.dtype, gmap.device
         T0 = inverse(coarse).to(device=dev, dtype=dt)
         rgb, depth, static = rgb.to(dev, dt), depth.to(dev, dt), static.to(dev)
@@ -143,7 +172,6 @@ class FineTracker:
         w = torch.zeros(3, dtype=dt, device=dev, requires_grad=True)
         opt = torch.optim.Adam([{"params": [v], "lr": cfg.lr_translation}, {"params": [w], "lr": cfg.lr_rotation}])
         mask = depth_mask = None
-        bias = self.depth_bias if cfg.depth_bias_correction else 0.0
         best_loss, best_T = math.inf, T0
         loss_start = math.nan
         frac = 0.0
@@ -161,9 +189,9 @@ class FineTracker:
                         coarse,
                         f"{frac:.1%} of pixels are static and reliable (< tracking.min_reliable_fraction="
                         f"{cfg.min_reliable_fraction})", frame_index, reliable_fraction=frac,
-                    )
+                    ), None
                 depth_mask = mask & (depth > 0)
-                self._last = (rgb, depth, mask, depth_mask, bias)
+                pixels = FinePixels(rgb, depth, mask, depth_mask, bias)
             loss = tracking_loss(out.color, rdepth, rgb, depth, mask, depth_mask, cfg.w_color, cfg.w_depth)
             lf = float(loss.detach())
             if it == 0:
@@ -182,7 +210,7 @@ class FineTracker:
         if out.refined and failure_reason:
             log.warning("frame %d: fine tracking failure: %s; kept the best pose before it", frame_index, failure_reason)
             out.reason, out.failure = failure_reason, True
-        return out
+        return out, pixels
 
     def _accept(self, coarse: Tensor, T_cw: Tensor, frame_index: int, **info) -> TrackingResult:
         """The refined world-to-camera ``T_cw`` as the result, or the coarse-pose fallback (a failure) when it lies
@@ -207,14 +235,14 @@ class FineTracker:
 
     @torch.no_grad()
     def _track_gauss_newton(self, gmap: GaussianMap, rgb: Tensor, depth: Tensor, static: Tensor, coarse: Tensor,
-                            frame_index: int, exposure: tuple[float, float]) -> TrackingResult:
+                            frame_index: int, exposure: tuple[float, float], bias: float
+                            ) -> tuple[TrackingResult, Optional[FinePixels]]:
         """``tracking.solver: gauss_newton``: Levenberg-Marquardt on the IRLS form of eq. 9 (dgslam.tracking.gauss_newton)
         with the analytic render Jacobian (dgslam.tracking.jacobian); one render per iteration, a step is kept only
         when the render at the new pose has a lower cost (else the damping grows)."""
         cfg = self.cfg
         dt, dev = gmap.dtype, gmap.device
         rgb, depth, static = rgb.to(dev, dt), depth.to(dev, dt), static.to(dev)
-        bias = self.depth_bias if cfg.depth_bias_correction else 0.0
         T = inverse(coarse).to(device=dev, dtype=dt)
         a, b = (float(exposure[0]), float(exposure[1])) if cfg.exposure else (0.0, 0.0)
         out = render_from_config(gmap, self.intr, T, self.render_cfg, detach_gaussians=True)
@@ -224,9 +252,9 @@ class FineTracker:
             return self._fallback(
                 coarse, f"{frac:.1%} of pixels are static and reliable (< tracking.min_reliable_fraction="
                 f"{cfg.min_reliable_fraction})", frame_index, reliable_fraction=frac, solver="gauss_newton",
-            )
+            ), None
         depth_mask = mask & (depth > 0)
-        self._last = (rgb, depth, mask, depth_mask, bias)
+        pixels = FinePixels(rgb, depth, mask, depth_mask, bias)
         res = self._residuals(out, rgb, depth, mask, depth_mask, a, b, bias)
         loss = weighted_l1(res, cfg.w_color, cfg.w_depth)
         loss_start = loss
@@ -268,15 +296,13 @@ class FineTracker:
                 if lam > 1e6:
                     break
         return self._accept(coarse, T, frame_index, loss_start=loss_start, loss_best=loss, iters=it + 1,
-                            reliable_fraction=frac, exposure=(a, b), solver="gauss_newton")
+                            reliable_fraction=frac, exposure=(a, b), solver="gauss_newton"), pixels
 
     @torch.no_grad()
-    def cost(self, gmap: GaussianMap, pose_c2w: Tensor, exposure: tuple[float, float]) -> float:
-        """The cost (eq. 9 as :func:`weighted_l1`) of the frame last tracked (same pixels, bias) at another pose and
-        exposure; either solver. RuntimeError when that track stopped before it had a reliable mask."""
-        if self._last is None:
-            raise RuntimeError("FineTracker.cost: the last track() call had no reliable mask (map empty or too few pixels)")
-        rgb, depth, mask, depth_mask, bias = self._last
+    def cost(self, gmap: GaussianMap, pixels: FinePixels, pose_c2w: Tensor, exposure: tuple[float, float]) -> float:
+        """The cost (eq. (10) as :func:`weighted_l1`) of a tracked frame's ``pixels`` (:meth:`track_pixels`: the same
+        pixels and bias) at another pose and exposure; either solver."""
+        rgb, depth, mask, depth_mask, bias = pixels.rgb, pixels.depth, pixels.mask, pixels.depth_mask, pixels.bias
         T = inverse(pose_c2w.to(torch.float64).cpu()).to(device=gmap.device, dtype=gmap.dtype)
         out = render_from_config(gmap, self.intr, T, self.render_cfg, detach_gaussians=True)
         return weighted_l1(self._residuals(out, rgb, depth, mask, depth_mask, exposure[0], exposure[1], bias),

@@ -69,38 +69,41 @@ class LiveViewer:
             return
         self._last = now
         t, P = slam.current_trajectory()
-        kf = {k: slam.kf_pose[k].detach().cpu().numpy().copy() for k in slam.kf_order if k in slam.kf_pose}
-        mask = slam.dynamic_masks.get(frame.index)
+        kf = {k: P_.detach().cpu().numpy().copy() for k, P_ in slam.keyframe_poses().items()}
+        mask = slam.dynamic_mask(frame.index)
         mask_of = frame.index
-        if mask is None and slam.kf_order:
-            mask_of = slam.kf_order[-1]
-            mask = slam.dynamic_masks.get(mask_of)
-        pose = slam.online_poses[-1].detach().cpu().numpy().copy() if (slam.online_poses and frame.index in slam.position) else None
+        order = slam.keyframe_order()
+        if mask is None and order:
+            mask_of = order[-1]
+            mask = slam.dynamic_mask(mask_of)
+        pose = P[-1].copy() if (len(P) and slam.has_pose(frame.index)) else None
         stats = {"frames": slam.num_frames, "frames/s": (slam.num_frames - self._n0) / max(now - self._t0, 1e-9),
-                 "keyframes": len(slam.kf_order), "Gaussians": int(slam.map_size),
+                 "keyframes": slam.num_keyframes, "Gaussians": int(slam.map_size),
                  "tracking": "lost" if slam.lost else "ok"}
         self._q.put(("frame", t.copy(), P[:, :3, 3].copy() if len(P) else np.zeros((0, 3)), kf, pose,
                      np.asarray(frame.rgb), None if mask is None else mask.cpu().numpy().copy(), mask_of, stats))
-        if pose is not None and len(slam.kf_order) != self._map_keyframes and now - self._last_map >= self.map_interval_s:
+        if pose is not None and slam.num_keyframes != self._map_keyframes and now - self._last_map >= self.map_interval_s:
             self._last_map = now
-            self._map_keyframes = len(slam.kf_order)
-            slam.worker.submit(self._map_task, slam, torch.as_tensor(pose), name="viewer map copy")
+            self._map_keyframes = slam.num_keyframes
+            slam.on_map(lambda view, p=torch.as_tensor(pose): self._map_task(view, p), "viewer map copy")
 
-    def _map_task(self, slam, pose: torch.Tensor) -> None:
-        """On the mapping worker: a consistent copy of the map and its render at ``pose``."""
-        splats = snapshot_map(slam.mapper.gmap, self.max_splats)
+    def _map_task(self, view, pose: torch.Tensor) -> None:
+        """On the mapping worker: a consistent copy of the map and its render at ``pose`` (``view``: the map side's
+        :class:`~dgslam.slam.map_side.MapView`)."""
+        splats = snapshot_map(view.gmap, self.max_splats)
         render = None
         if splats is not None:
             with torch.no_grad():
-                render = slam.mapper.render(pose).color.permute(1, 2, 0).clamp(0, 1).cpu().numpy()
+                render = view.mapper.render(pose).color.permute(1, 2, 0).clamp(0, 1).cpu().numpy()
         self._q.put(("map", splats, render))
 
     def finished(self, slam, run_dir=None) -> None:
         """After the run: the final map, trajectory and counts (the page stays up until :meth:`close`)."""
         t, P = slam.current_trajectory()
-        kf = {k: slam.kf_pose[k].detach().cpu().numpy().copy() for k in slam.kf_order if k in slam.kf_pose}
-        splats = snapshot_map(slam.mapper.gmap, self.max_splats)
-        stats = {"frames": slam.num_frames, "keyframes": len(slam.kf_order), "Gaussians": len(slam.mapper),
+        kf = {k: P_.detach().cpu().numpy().copy() for k, P_ in slam.keyframe_poses().items()}
+        view = slam.map_view()
+        splats = snapshot_map(view.gmap, self.max_splats)
+        stats = {"frames": slam.num_frames, "keyframes": slam.num_keyframes, "Gaussians": view.size,
                  "tracking": "finished"}
         self._q.put(("frame", t, P[:, :3, 3] if len(P) else np.zeros((0, 3)), kf, None, None, None, None, stats))
         self._q.put(("map", splats, None))
