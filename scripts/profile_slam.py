@@ -55,7 +55,7 @@ STAGES: list[tuple[str, list[tuple[str, str]]]] = [
     ("mapping loss (L1 + SSIM + depth)", [("dgslam/mapping/losses.py", "mapping_loss")]),
     ("finish (global BA, filler)", [("dgslam/slam/pipeline.py", "finish")]),
     ("outputs (PLY, mesh, images)", [("dgslam/slam/outputs.py", "final")]),
-    ("evaluation", [("dgslam/slam/run.py", "evaluate_run")]),
+    ("evaluation", [("dgslam/eval/run_eval.py", "evaluate_run")]),
 ]
 
 SUMMED = {"mapping: KD-tree (adding)"}

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from dgslam.slam import checkpoint as ck
+from dgslam.slam.resume import config_differences
 
 
 def _store(tmp_path):
@@ -107,7 +108,7 @@ def test_write_read_and_missing_checkpoint(tmp_path):
 def test_config_differences_name_the_keys():
     a = {"seed": 0, "mapping": {"iters": 40, "lr": 0.1}, "output": {"dir": "a"}, "slam": {"pipelined": True}}
     b = {"seed": 0, "mapping": {"iters": 20, "lr": 0.1}, "output": {"dir": "b"}, "slam": {"pipelined": False}}
-    assert ck.config_differences(a, b) == ["mapping.iters: 40 -> 20"]
+    assert config_differences(a, b) == ["mapping.iters: 40 -> 20"]
 
 
 def test_blobs_are_synced_before_the_state_and_only_committed_ones_are_trusted(tmp_path, monkeypatch):

@@ -146,7 +146,7 @@ def test_cli_agrees_with_evo_cli(tmp_path):
 def test_drift_per_second_matches_evo_on_a_regular_estimate(tmp_path):
     """metrics.json's TUM drift figures (rpe_trans_m_per_s, rpe_rot_deg_per_s: every pair 1 s apart) against evo's
     RPE over 33 frames on a regular 33.3 Hz estimate (the same pairs), translation and rotation RMSE to 1e-6."""
-    from dgslam.slam.run import drift_metrics
+    from dgslam.eval.run_eval import drift_metrics
 
     rng = np.random.default_rng(3)
     gt = smooth_gt()

@@ -1,5 +1,5 @@
 """tracking.fusion: evidence -- the fine pose is followed from the coarse one only as far as the front end's flow
-evidence allows (stub front end and tracker with known cost landscapes)."""
+evidence allows (dgslam.tracking.hybrid; stub flow cost and tracker with known cost landscapes)."""
 from __future__ import annotations
 
 import math
@@ -8,22 +8,25 @@ from types import SimpleNamespace
 import torch
 
 from dgslam.geometry import se3
-from dgslam.slam.config import SLAMConfig
-from dgslam.slam.system import DGSLAM
+from dgslam.tracking.config import TrackingConfig
 from dgslam.tracking.fine import TrackingResult
+from dgslam.tracking.hybrid import HybridRefiner
+
+
+class _Fuse:
+    """The refiner's fusion step with stub costs: ``flow_cost(P)`` (the front end's) and ``map_cost(P)``."""
+
+    def __init__(self, flow_cost, map_cost):
+        cfg = TrackingConfig(fusion="evidence", fusion_steps=4, fusion_flow_tolerance=0.1)
+        self.refiner = HybridRefiner(cfg, SimpleNamespace(cost=lambda gmap, pixels, P, exposure: map_cost(P)))
+        self.flow_cost = lambda idx, P: flow_cost(P)
+
+    def _fuse(self, index, coarse, tracking):
+        self.refiner._fuse(index, coarse, tracking, None, None, self.flow_cost)
 
 
 def _slam(flow_cost, map_cost):
-    s = DGSLAM.__new__(DGSLAM)
-    s.cfg = SLAMConfig()
-    s.cfg.tracking.fusion = "evidence"
-    s.cfg.tracking.fusion_steps = 4
-    s.cfg.tracking.fusion_flow_tolerance = 0.1
-    s.frontend = SimpleNamespace(pose_cost=lambda idx, P: flow_cost(P))
-    s.tracker = SimpleNamespace(cost=lambda gmap, P, exposure: map_cost(P))
-    s.mapper = SimpleNamespace(gmap=None)
-    s.timing = {"tracking": 0.0}
-    return s
+    return _Fuse(flow_cost, map_cost)
 
 
 def _fine():

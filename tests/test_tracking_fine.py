@@ -90,19 +90,20 @@ def test_pose_jump_is_a_failure_and_keeps_the_coarse_pose(setup):
 
 
 @pytest.mark.parametrize("solver", ["adam", "gauss_newton"])
-def test_cost_of_the_last_frame_is_available_after_either_solver(setup, solver):
+def test_cost_of_a_tracked_frame_at_other_poses_after_either_solver(setup, solver):
     """The evidence fusion re-evaluates the tracked frame's cost at other poses: after either solver, ``cost`` at the
     refined pose is the loss the solver reported there."""
     rcfg, gmap, gt, rgb, depth = setup
     start = se3_exp(torch.tensor([0.006, 0.0, 0.0, 0.0, 0.003, 0.0], dtype=torch.float64)) @ gt
     tr = FineTracker(TrackingConfig(solver=solver, iters=15, exposure=False), rcfg, INTR, torch.device("cpu"))
-    res = tr.track(gmap, rgb, depth, torch.ones_like(depth, dtype=torch.bool), start)
+    res, pixels = tr.track_pixels(gmap, rgb, depth, torch.ones_like(depth, dtype=torch.bool), start)
     assert res.refined
     # (GN converges to ~1e-6 on this noise-free frame: float32 render noise, hence the absolute tolerance)
-    assert math.isclose(tr.cost(gmap, res.pose_c2w, (0.0, 0.0)), res.loss_best, rel_tol=1e-3, abs_tol=1e-5)
+    assert math.isclose(tr.cost(gmap, pixels, res.pose_c2w, (0.0, 0.0)), res.loss_best, rel_tol=1e-3, abs_tol=1e-5)
     assert res.loss_start > 100 * 1e-5
-    assert tr.cost(gmap, start, (0.0, 0.0)) > res.loss_best
-    empty = tr.track(GaussianMap.empty(), rgb, depth, torch.ones_like(depth, dtype=torch.bool), start)
-    assert not empty.refined
-    with pytest.raises(RuntimeError, match="reliable mask"):
-        tr.cost(gmap, start, (0.0, 0.0))
+    assert tr.cost(gmap, pixels, start, (0.0, 0.0)) > res.loss_best
+    # track() is track_pixels()'s result, and a call leaves nothing behind: the same call gives the same result
+    again = tr.track(gmap, rgb, depth, torch.ones_like(depth, dtype=torch.bool), start)
+    assert torch.equal(again.pose_c2w, res.pose_c2w) and again.loss_best == res.loss_best
+    empty, none = tr.track_pixels(GaussianMap.empty(), rgb, depth, torch.ones_like(depth, dtype=torch.bool), start)
+    assert not empty.refined and none is None

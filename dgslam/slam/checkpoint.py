@@ -1,8 +1,9 @@
 """Checkpoints of a running SLAM system, written so that a kill at any instant leaves the previous one readable.
 
-A checkpoint is the whole state of :class:`dgslam.slam.pipeline.DGSLAM` after some frame (the Gaussian map and its
-optimiser, the mapped keyframes, the front end's poses, depths, graph and flow caches, the mask window, the online
-trajectory, the random generators) plus the stream position, the loop time so far and the config. Resuming from it
+A checkpoint is the whole state of :class:`dgslam.slam.system.DGSLAM` after some frame, as each part's own versioned
+``state_dict`` (the Gaussian map and its optimiser, the mapped keyframes, the front end's poses, depths, graph and
+flow caches, the keyframe registry, the online trajectory, the random generators), plus the stream position, the loop
+time so far and the config. Resuming from it
 and running to the end gives the same files as a run never stopped (tests/test_faults.py and tests/test_resume.py
 kill runs and compare).
 
@@ -19,23 +20,21 @@ last commit may be torn by a crash, so a new process trusts only the blobs the c
 are written again when needed and removed by the next commit). Blobs no checkpoint names any more are removed only after
 the rename. So the folder always holds one complete checkpoint (or none, before the first).
 
-Only plain data is pickled: the loader, the semantic model, the worker thread and the config object are rebuilt by
-the resuming run (the config is compared key by key first, :func:`config_differences`).
+Only plain data is pickled (each part's ``state_dict``: containers of tensors, numbers, arrays and small records);
+the loader, the models, the worker and the config are rebuilt by the resuming run (the config is compared key by key
+first, :func:`dgslam.slam.resume.config_differences`).
 
 Why a commit may remove every blob its own ``state.pkl`` does not name (two guarantees, each by construction):
 
-* **Nothing live refers to a blob.** :func:`loads` reads the bytes of every blob a checkpoint names into fresh
-  memory before it returns (``persistent_load`` copies them into a ``bytearray``; no tensor maps or keeps a file),
-  and :meth:`DGSLAM.restore <dgslam.slam.pipeline.DGSLAM.restore>` loads both parts before the first frame. A resumed
-  process starts with an empty identity cache (``BlobStore._known``) and reuses a cached name only while its file is
-  present. So after the resume, what a live object may need again is in memory, and every blob a later checkpoint
-  needs is put into the store (and named in that checkpoint's set) when that checkpoint is pickled.
-* **One process per run folder.** A second process writing the same folder would collect the blobs of the first
-  one's checkpoints (and the first one the second's): its ``names`` cannot know the other's. That is what made
-  ``--resume`` fail with "checkpoint blob ... is missing" a few keyframes after a ``kill -9`` that had killed only
-  the shell around the run (``run() { python ...; }; run & kill -9 $!``): the run went on beside the resumed one.
-  ``dgslam run`` holds the folder's lock for its whole life (dgslam/slam/runlock.py; the kernel drops it when the
-  process dies, however it dies), so the second process stops at once with one line naming the first.
+* **Nothing live refers to a blob.** :func:`loads` copies the bytes of every blob a checkpoint names into fresh
+  memory before it returns (``persistent_load`` reads into a ``bytearray``; no tensor maps a file), and
+  :meth:`DGSLAM.restore <dgslam.slam.system.DGSLAM.restore>` loads both parts before the first frame. A resumed process
+  starts with an empty identity cache (``BlobStore._known``) and reuses a cached name only while its file is present,
+  so every blob a later checkpoint needs is put into the store (and named in its set) when it is pickled.
+* **One process per run folder.** A second writer would collect the blobs of the first one's checkpoints (its
+  ``names`` cannot know the other's): that made ``--resume`` fail with "checkpoint blob ... is missing" after a
+  ``kill -9`` that had killed only the shell around a run, which went on beside the resumed one. ``dgslam run`` holds
+  the folder's lock for its whole life (dgslam/slam/runlock.py; the kernel drops it however the process dies).
 
 tests/test_resume.py kills a run from outside and inside :func:`write` (``state.pkl`` half written; renamed but the
 old blobs not yet collected), resumes each time, and compares the finished files byte for byte with a run never
@@ -47,6 +46,7 @@ import hashlib
 import io
 import os
 import pickle
+import shutil
 import threading
 import weakref
 from dataclasses import dataclass
@@ -56,18 +56,10 @@ from typing import Any, Optional
 import numpy as np
 import torch
 
-VERSION = 1
+VERSION = 2  # 2: each part's explicit, versioned state_dict (1: the loop object's __dict__, pickled)
 DIR_NAME = "checkpoint"
 STATE_NAME = "state.pkl"
 BLOB_MIN_BYTES = 4 * 1024  # tensors whose storage is at least this large go to blobs/ (smaller ones are pickled inline)
-
-# config keys that may differ between a run and its resumption: they change where files go, what is logged and how
-# the work is spread over threads, never a result (dgslam.slam.config.PipelineConfig says which are exact)
-RESUME_FREE_KEYS = (
-    "output.dir", "output.log_level", "output.save_every", "output.checkpoint_every",
-    "slam.pipelined", "slam.prefetch_frames", "slam.refill_threads",
-)
-
 
 class CheckpointError(RuntimeError):
     """No usable checkpoint, or one that does not belong to this config."""
@@ -357,7 +349,8 @@ def read(run_dir: str | os.PathLike) -> Checkpoint:
         raise CheckpointError(f"checkpoint {path} is unreadable ({type(e).__name__}: {e})") from None
     if not isinstance(d, dict) or d.get("version") != VERSION:
         raise CheckpointError(f"checkpoint {path} has version {d.get('version') if isinstance(d, dict) else '?'}, "
-                              f"this dgslam reads version {VERSION}")
+                              f"this dgslam reads version {VERSION}: run again without --resume (or with the dgslam "
+                              f"that wrote it)")
     store = BlobStore(folder / "blobs")
     missing = [n for n in d["blobs"] if not (store.folder / f"{n}.bin").is_file()]
     if missing:
@@ -379,30 +372,6 @@ def write(folder: Path, store: BlobStore, config: dict, position: int, frames: i
 
 def remove(run_dir: str | os.PathLike) -> None:
     """Delete a run folder's checkpoint (the run finished)."""
-    import shutil
-
     folder = folder_of(run_dir)
     if folder.is_dir():
         shutil.rmtree(folder, ignore_errors=True)
-
-
-def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
-    if not isinstance(d, dict):
-        return {prefix.rstrip("."): d}
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        out.update(_flatten(v, f"{prefix}{k}."))
-    return out
-
-
-def config_differences(saved: dict, current: dict, free: tuple[str, ...] = RESUME_FREE_KEYS) -> list[str]:
-    """``key: saved -> current`` for every config key that differs (keys in ``free`` may differ)."""
-    a, b = _flatten(saved), _flatten(current)
-    out = []
-    for k in sorted(set(a) | set(b)):
-        if k in free:
-            continue
-        va, vb = a.get(k, "<absent>"), b.get(k, "<absent>")
-        if va != vb:
-            out.append(f"{k}: {va!r} -> {vb!r}")
-    return out

@@ -5,10 +5,11 @@ The pipeline sees only the frames; ground truth (``Sequence.ground_truth``) and 
 """
 from __future__ import annotations
 
-import dataclasses
 import logging
 import shutil
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Iterable, Optional
@@ -16,21 +17,31 @@ from typing import Iterable, Optional
 import numpy as np
 import torch
 import yaml
+from tqdm import tqdm
 
-from dgslam.config import ConfigError
+from dgslam.config import ConfigError, to_dict
+from dgslam.data import load_sequence
+from dgslam.eval.run_eval import evaluate_run
+from dgslam.eval.trajectory import Trajectory
+from dgslam.masks.semantic import make_semantic_provider
+from dgslam.masks.semantic.aligned import FrameAlignedSemantic
+from dgslam.masks.semantic.cache import CachedPrior, cache_folder
+from dgslam.render.cpu_kernel import kernel_origin
+from dgslam.render.render import resolve_backend
 from dgslam.slam import checkpoint, resolution
 from dgslam.slam.config import SLAMConfig, load_slam_config
 from dgslam.slam.outputs import RunWriter
-from dgslam.slam.system import DGSLAM
+from dgslam.slam.prefetch import prefetch
+from dgslam.slam.resume import read_resume_checkpoint
 from dgslam.slam.runlock import RunFolderLock
+from dgslam.slam.system import DGSLAM
 from dgslam.slam.worker import MappingWorkerError
 from dgslam.utils.cli import resolve_device
+from dgslam.viz.report import write_report
 
 log = logging.getLogger("dgslam.slam")
 
 SPILL_DIR = "spill"  # RUN_DIR/spill/: keyframe images beyond mapping.keyframes_in_memory, while the run goes on
-RECON_GT_NAME = "static_points.ply"  # the synthetic generator's static point cloud, beside the sequence
-RECON_CULL_STRIDE = 5  # every 5th frame's GT pose and depth decide which GT points count as observed
 
 
 def flatten_overrides(path: str | Path) -> list[str]:
@@ -69,20 +80,6 @@ def load_run_config(config: str | Path, overrides: Iterable[str] = (), ablations
     return load_slam_config(config, ov)
 
 
-def read_resume_checkpoint(cfg: SLAMConfig) -> "checkpoint.Checkpoint":
-    """The checkpoint ``run_slam.py --resume`` continues from: the last one in ``cfg.output.dir``, refused (with the
-    keys that differ) when it was written with another config."""
-    from dgslam.config import to_dict
-
-    ck = checkpoint.read(cfg.output.dir)
-    diff = checkpoint.config_differences(ck.config, to_dict(cfg))
-    if diff:
-        raise checkpoint.CheckpointError(
-            f"cannot resume {cfg.output.dir}: its checkpoint was written with another config; keys that differ "
-            f"(checkpoint -> now): " + "; ".join(diff))
-    return ck
-
-
 def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, frontend_factory=None,
                     resume: bool = False, viewer_port: Optional[int] = None, viewer_wait: float = 0.0,
                     on_viewer=None) -> dict:
@@ -109,12 +106,6 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
 def _run_locked(cfg: SLAMConfig, device: torch.device, progress: bool, sequence, frontend_factory, resume: bool,
                 viewer_port: Optional[int], viewer_wait: float, on_viewer) -> dict:
     """:func:`run_from_config`'s body, with the run folder's lock held (``device``: ``cfg.device`` resolved)."""
-    from dgslam.config import to_dict
-    from dgslam.data import load_sequence
-    from dgslam.masks.semantic import make_semantic_provider
-
-    from dgslam.slam.prefetch import prefetch
-
     ck = read_resume_checkpoint(cfg) if resume else None
     t_setup = time.perf_counter()
     seq = load_sequence(cfg.data) if sequence is None else sequence
@@ -128,8 +119,6 @@ def _run_locked(cfg: SLAMConfig, device: torch.device, progress: bool, sequence,
         say = (lambda why: print(why, file=sys.stderr, flush=True)) if cfg.masks.use_semantic else None
         provider = make_semantic_provider(cfg.masks.semantic, seq.path, say=say)
         if provider.name == "mediapipe":  # a model prior: each frame's mask computed once, kept in semantic_auto/
-            from dgslam.masks.semantic.cache import CachedPrior, cache_folder
-
             provider = CachedPrior(provider, cache_folder(provider, seq.path, cfg.output.dir))
         writer.write_metrics(semantic_prior=provider.name if cfg.masks.use_semantic else "none")
         semantic = FrameAlignedSemantic(provider, getattr(seq, "geometry", None))
@@ -162,8 +151,6 @@ def _run_locked(cfg: SLAMConfig, device: torch.device, progress: bool, sequence,
                                       "mapping": slam.threads.mapping})
         bar = None
         if progress:
-            from tqdm import tqdm
-
             bar = tqdm(total=len(seq), initial=start, unit="frame", desc="DG-SLAM", dynamic_ncols=True)
         t0 = time.perf_counter()
         n0 = slam.num_frames
@@ -223,12 +210,8 @@ def _run_locked(cfg: SLAMConfig, device: torch.device, progress: bool, sequence,
 
 def start_viewer(port: int, seq, slam: DGSLAM):
     """The live page of this run (ground truth shown where the sequence has it: display and scoring only)."""
-    from dgslam.viz.live import LiveViewer
-
     gt = None
     if seq.ground_truth is not None:
-        from dgslam.eval.trajectory import Trajectory
-
         gt = Trajectory.from_ground_truth(seq.ground_truth)
     live = LiveViewer(port=port, gt=gt, intr=slam.intr, max_dt=slam.cfg.eval.max_dt, title=f"dgslam: {Path(str(seq.path)).name}")
     log.info("viewer: %s", live.url)
@@ -250,8 +233,6 @@ def hold_viewer(live, seconds: float) -> None:
 def write_run_report(run_dir: Path) -> None:
     """``report.png`` / ``report.html`` (dgslam/viz/report.py) of the run folder; a failure is logged, never raised
     (the run's results stand without their picture)."""
-    from dgslam.viz.report import write_report
-
     try:
         write_report(run_dir)
     except Exception as e:  # noqa: BLE001 - a figure must not fail a finished run
@@ -302,16 +283,11 @@ class _FirstInterrupt:
                     "at once)")
 
     def __enter__(self):
-        import signal
-        import threading
-
         if threading.current_thread() is threading.main_thread():
             self._old = signal.signal(signal.SIGINT, self._handler)
         return self
 
     def __exit__(self, *exc):
-        import signal
-
         if self._old is not None:
             signal.signal(signal.SIGINT, self._old)
         return False
@@ -321,72 +297,10 @@ def warm_up_renderer(cfg: SLAMConfig, device: torch.device) -> str:
     """Load (or build just in time) the renderer the run will use, before the clock of the loop starts: a one-time
     cost, reported as ``setup_s``. Returns where the CPU kernel came from (``installed``, ``jit``, ``none``) or the
     backend's name."""
-    from dgslam.render.render import resolve_backend
-
     used = resolve_backend(cfg.render.backend, device)
     if used != "cpu":
         return used
-    from dgslam.render.cpu_kernel import kernel_origin
-
     return kernel_origin()
-
-
-class FrameAlignedSemantic:
-    """A semantic provider whose masks are put through the loader's resize/crop so they match the frames.
-
-    File-based providers give masks at the files' (native) size; this applies the sequence's
-    :class:`dgslam.data.images.FrameGeometry` to them (nearest neighbour), or a nearest resize when no geometry is
-    known.
-    """
-
-    def __init__(self, provider, geometry=None):
-        self.provider = provider
-        self.geometry = None if geometry is None else dataclasses.replace(geometry, depth_trunc=0.0)
-        self.name = getattr(provider, "name", "semantic")
-
-    def mask(self, name, rgb=None, shape=None):
-        from dgslam.masks.semantic import FileMaskProvider
-
-        if isinstance(self.provider, FileMaskProvider):  # files hold native-size masks: read as they are
-            m = self.provider.mask(name, None, None)
-        else:  # a model runs on the frame itself
-            m = self.provider.mask(name, rgb, shape)
-        if m is None or shape is None or tuple(m.shape) == tuple(shape):
-            return m
-        m = np.asarray(m).astype(np.float32)
-        native = None if self.geometry is None else self.geometry.camera.intrinsics
-        if native is not None and m.shape == (native.height, native.width):
-            _, m = self.geometry.apply(np.zeros(m.shape + (3,), np.float32), m)
-        if tuple(m.shape) != tuple(shape):
-            import cv2
-
-            m = cv2.resize(m, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
-        return m > 0.5
-
-
-def recon_against_observed(out: Path, seq, gt_geom: Path, align, stride: int = RECON_CULL_STRIDE) -> dict:
-    """Recon metrics of ``out/mesh.ply`` (placed by ``align``) against the GT points the run's frames observed.
-
-    The culled ground truth is written to ``out/gt_observed_points.ply`` so ``eval.py recon`` can reproduce it.
-    """
-    import trimesh
-
-    from dgslam.eval.recon import observed_points, recon_metrics
-
-    pts = np.asarray(trimesh.load(str(gt_geom), process=False).vertices, np.float64)
-    valid = seq.ground_truth_valid()
-    idx = [i for i in range(0, len(seq), stride) if valid[i]]
-    seen = observed_points(pts, (seq[i].depth for i in idx), (seq.ground_truth.poses[i] for i in idx), seq.intrinsics)
-    if not seen.any():
-        raise ValueError(f"no ground-truth point of {gt_geom} is observed by the frames")
-    gt_obs = out / "gt_observed_points.ply"
-    from dgslam.utils.io import atomic_path
-
-    with atomic_path(gt_obs) as tmp:
-        trimesh.PointCloud(pts[seen]).export(str(tmp), file_type="ply")
-    res = recon_metrics(out / "mesh.ply", gt_obs, transform=align).to_json()
-    res.update(gt_points_observed=int(seen.sum()), gt_points_total=len(pts), gt_cull_stride=stride)
-    return res
 
 
 def frames_only(seq, start: int = 0):
@@ -395,64 +309,3 @@ def frames_only(seq, start: int = 0):
     for frame in frames:
         if int(frame.index) >= start:
             yield frame
-
-
-def drift_metrics(gt, est, max_dt: float) -> dict:
-    """TUM's drift figures (its evaluate_rpe.py with ``--fixed_delta --delta 1 --delta_unit s``): the RMSE of the
-    translational (m/s) and rotational (deg/s) relative pose error over every pair of poses 1 s apart; ``rpe_error``
-    when the run is shorter than that."""
-    from dgslam.eval.rpe import rpe
-
-    try:
-        r = rpe(gt, est, delta=1.0, delta_unit="seconds", all_pairs=True, align="none", max_dt=max_dt)
-    except ValueError as e:
-        return {"rpe_error": str(e)}
-    return {"rpe_trans_m_per_s": r.trans_stats["rmse"], "rpe_rot_deg_per_s": r.rot_stats["rmse"],
-            "rpe_pairs": int(len(r.trans_errors))}
-
-
-def evaluate_run(writer: RunWriter, seq) -> None:
-    """ATE (ground truth), reconstruction (``static_points.ply``) and render metrics of a finished run folder."""
-    from dgslam.eval import ate, read_trajectory
-    from dgslam.eval.trajectory import Trajectory
-
-    out = writer.dir
-    cfg = writer.cfg
-    align = None
-    if seq.ground_truth is None and getattr(seq, "ground_truth_error", None):
-        log.warning("ATE not computed: %s", seq.ground_truth_error)
-        writer.write_metrics(ate_error=seq.ground_truth_error)
-    if seq.ground_truth is not None:
-        gt = Trajectory.from_ground_truth(seq.ground_truth)
-        if len(gt):
-            from dgslam.eval.trajectory import write_trajectory
-
-            write_trajectory(out / "traj_gt.txt", gt)  # for the report and the viewer (scoring only)
-            from dgslam.eval.recon import first_pose_alignment
-
-            est = read_trajectory(out / "traj_est.txt")
-            try:
-                r = ate(gt, est, align=cfg.eval.align, max_dt=cfg.eval.max_dt)
-                writer.write_metrics(ate=r.to_json(), ate_rmse_m=r.stats["rmse"])
-                align = first_pose_alignment(gt, est, cfg.eval.max_dt)
-                # the field mixes alignments (DG-SLAM's code and WildGS-SLAM align with scale): both, labelled
-                r3 = ate(gt, est, align="sim3", max_dt=cfg.eval.max_dt)
-                writer.write_metrics(ate_sim3_rmse_m=r3.stats["rmse"], ate_sim3_scale=r3.scale)
-            except ValueError as e:  # too few matched poses (a very short run): the run stands, unscored
-                log.warning("ATE not computed: %s", e)
-                writer.write_metrics(ate_error=str(e))
-            writer.write_metrics(**drift_metrics(gt, est, cfg.eval.max_dt))
-    gt_geom = Path(seq.path) / RECON_GT_NAME
-    if (out / "mesh.ply").is_file() and gt_geom.is_file() and align is not None:
-        try:
-            writer.write_metrics(recon=recon_against_observed(out, seq, gt_geom, align))
-        except ValueError as e:
-            log.warning("reconstruction metrics not computed: %s", e)
-    if (out / "keyframes").is_dir():
-        from dgslam.eval.render_metrics import render_metrics
-
-        try:
-            rm = render_metrics(out)
-            writer.write_metrics(psnr=rm.psnr, ssim=rm.ssim)
-        except ValueError as e:
-            log.warning("render metrics not computed: %s", e)
