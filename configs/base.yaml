@@ -8,8 +8,8 @@ data:  # dataset loading (dgslam.data)
   root: data  # folder all dataset paths are relative to
   sequence: ''  # sequence folder, relative to root (absolute paths are kept)
   camera: ''  # tum/synthetic: fr1|fr2|fr3 or "FX,FY,CX,CY[,W,H]" (pixels); "" = from manifest.json or the sequence name
-  undistort: true  # undistort colour (bilinear) and depth (nearest) with the camera's k1, k2, p1, p2, k3 where it has distortion (TUM fr1/fr2; fr3, BONN, synthetic have none: untouched); false = use the distorted frames as pinhole
-  retime_depth: true  # the SLAM loop moves each depth image to its colour image's instant with the camera's constant-velocity motion (dgslam.slam.retime; TUM-layout depth timestamps; fr1/rpy: up to 20 ms apart); false = depth used as if taken with the colour
+  undistort: true  # undistort colour (bilinear) and depth (nearest) by the camera's k1, k2, p1, p2, k3 where it has them (TUM fr1/fr2); false = use as pinhole
+  retime_depth: true  # move each depth image to its colour image's instant at constant camera velocity (dgslam.slam.retime); false = as if simultaneous
   start: 0  # first frame index (after association)
   end: -1  # one past the last frame index; -1 = to the end
   stride: 1  # take every stride-th frame
@@ -28,37 +28,37 @@ data:  # dataset loading (dgslam.data)
   synthetic_frames: -1  # synthetic only: frames to generate; -1 = the preset's count
   synthetic_overrides: []  # synthetic only: generator overrides, key.sub=value
   cache_dir: ~/.cache/dgslam  # synthetic only: where generated sequences are kept
-  faults: []  # faults injected into the loaded frames, for reliability tests and scripts/bench_recovery.py (dgslam/data/faults.py): KIND:FIRST-LAST with KIND drop|blackout|black|zero_depth|cover, repeat:I:N, time_back:I; ground truth untouched; [] = none
+  faults: []  # injected faults (dgslam/data/faults.py): KIND:FIRST-LAST (KIND drop|blackout|black|zero_depth|cover), repeat:I:N, time_back:I; [] = none
 masks:  # motion masks (dgslam.masks), paper 3.2
-  use_depth_warp: true  # depth-warp masks between keyframes (paper eq. 5)
-  use_semantic: true  # unite with the semantic prior (paper eq. 6)
+  use_depth_warp: true  # depth-warp masks between keyframes (paper eq. (6))
+  use_semantic: true  # unite with the semantic prior (paper eq. (7))
   window: 4  # N: the last N keyframes the current keyframe is warped into (paper: 4)
   residual: absolute  # depth residual r = D_j(p_ij) - z_ij in metres (absolute), or r / z_ij (relative)
   e_th: 0.6  # metres; threshold on the absolute residual (paper: 0.6, metric depth as in the official code)
   e_th_relative: 0.1  # dimensionless fraction of the warped depth z_ij; threshold on the relative residual
   foreground_only: true  # mark only positive residuals (the pixel's point lies in front of what keyframe j sees)
-  combine: any  # window logic: dynamic if any / all / more than half of the voting keyframes say so (any = paper eq. 6, intersection of static masks)
+  combine: any  # window logic: dynamic if any / all / more than half of the voting keyframes say so (any = paper eq. (7), intersection of static masks)
   sampling: nearest  # how D_j is read at the warped pixel; bilinear uses only valid neighbours
   search_radius: 1  # pixels; D_j is read at every offset within this radius and the smallest |residual| is kept (0 = the warped pixel only)
   segment_fill: true  # grow the warp mask over depth-continuous segments it mostly covers (our addition, dgslam/masks/segments.py); false = the paper's mask
   segment_jump: 0.03  # dimensionless; neighbours whose depths differ by more than this fraction belong to different segments
-  segment_concave: 0.3  # in [0, 2]; > 0: segments are also cut where the surface folds towards the camera by more than this ((t_r - t_l) . v of unit tangents; a right-angle fold seen at 45 degrees gives ~1.4): a box or a foot on the floor becomes its own segment; 0 = depth jumps only
+  segment_concave: 0.3  # in [0, 2]; also cut segments at folds towards the camera, where (t_r - t_l) . v of unit tangents exceeds this; 0 = depth jumps only
   segment_baseline: 5  # pixels; tangent length of the fold test (segment_concave)
   segment_fraction: 0.3  # dimensionless in (0, 1]; a segment is filled when this fraction of its voted pixels is marked
-  propagate: true  # carry the window keyframes' dynamic labels (with their ages, see propagate_max_age) onto surfaces of keyframe i still where they were (our addition, dgslam/masks/propagate.py); false = the paper's mask
+  propagate: true  # carry window keyframes' dynamic labels onto keyframe i's surfaces still in place (ours: dgslam/masks/propagate.py); false = paper's mask
   propagate_tolerance: 0.06  # dimensionless fraction of the warped depth; |D_j - z_ij| within it counts as the same surface
   propagate_max_age: 8  # keyframes; a carried label lives at most this many keyframes past its last direct evidence
-  every_frame: false  # SLAM loop: give every frame (not only keyframes) its motion mask, warped from its constant-velocity predicted pose, for the online pose-only BA, and re-judge its anchor keyframe against it; false = the semantic prior only (with frontend.refill the final poses barely differ: balloon 0.69 vs 0.68 cm, crowd 1.63 vs 1.51, at about 0.2 s a frame)
-  refresh_previous: true  # SLAM loop: when a keyframe is added, re-judge the last `window` keyframes with it as a later associated keyframe (masks only grow); false = each keyframe's mask is final when made
+  every_frame: false  # every frame gets a motion mask from its predicted pose, not only keyframes (online BA; re-judges its anchor); false = semantic prior only
+  refresh_previous: true  # a new keyframe re-judges the last `window` keyframes as their later associated keyframe (masks only grow); false = final when made
   dilation: 0  # pixels; radius of the square dilation of the fused mask (full resolution)
   ba_reduce: mean  # 1/8-resolution static weight of a cell: fraction of static pixels (mean) or 1 only if all are static (min)
   semantic:  # the semantic prior M_sg
-    provider: none  # semantic prior: none|auto (precomputed if the folder exists, else mediapipe if set up, else none, with one warning)|precomputed|synthetic|mediapipe
+    provider: none  # semantic prior: none|auto|precomputed|synthetic|mediapipe; auto = precomputed if the folder exists, else mediapipe if set up, else none
     folder: semantic_mask  # precomputed: folder of label maps, relative to the sequence folder (absolute paths are kept)
     format: binary  # precomputed: label ids per pixel (PNG 8/16-bit or .npy), or binary masks (> 127 = dynamic)
     dynamic_labels: [12]  # format=labels: label ids that are dynamic (ADE20K 0-based: person = 12)
     missing: error  # a frame with no mask file: raise, or warn and use an empty mask
-    mediapipe_model: ~/.cache/dgslam/models/mediapipe/selfie_segmentation.tflite  # mediapipe: .tflite model file (scripts/setup_mediapipe.sh extracts it from the mediapipe 0.10.21 wheel)
+    mediapipe_model: ~/.cache/dgslam/models/mediapipe/selfie_segmentation.tflite  # mediapipe: .tflite model file (scripts/setup_mediapipe.sh extracts it)
     mediapipe_threshold: 0.5  # mediapipe: person probability above which a pixel is dynamic, in [0, 1]
 frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
   enabled: true  # coarse tracking; false = constant-velocity initial poses
@@ -78,12 +78,12 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
     affine_ridge: 0.01  # ridge on the slopes of the per-cell affine flow fit (pixels^-2 per unit weight)
     reflow_cells: 1.0  # 1/8-grid px; recompute a cached pair when the induced coords moved this far (median) from those its flow started from
     max_reflows: 1  # times a pair's flow may be recomputed from newer induced coords
-    keep_retired: true  # a pair whose edges leave the active graph (max_factors, max_age) keeps its cached flow while both frames stay in the operator: proposed again, it is not flowed again unless stale (reflow_cells); false = forget it (late in a 3,000-frame crowd run, 44 % of the keyframes' pair flows were of retired pairs proposed again)
+    keep_retired: true  # a retired pair keeps its cached flow while both frames stay in the operator: re-proposed, it is re-flowed only if stale; false = forget it
     retry_zero_below: 0.25  # mean cell weight in [0, 1] below which a pair is also flowed from zero motion (the better kept); 0 = never
   filter_thresh: 12.0  # working-res pixels; a frame becomes a keyframe candidate when its mean flow to the last keyframe exceeds this
-  filter_static: true  # the motion filter's mean flow is taken over the last keyframe's static cells only (its motion mask as the front end holds it), so movers in front of a still camera admit no keyframes; false = every pixel (DROID)
+  filter_static: true  # the motion filter's mean flow over the last keyframe's static cells only (movers admit no keyframes); false = every pixel (DROID)
   filter_min_static: 0.1  # filter_static: below this static fraction of the last keyframe's cells (the view filled by movers) every pixel counts again
-  max_keyframe_gap: 10  # frames; a frame this many frames after the last keyframe becomes a keyframe candidate whatever its flow (0 = flow only): non-keyframes are placed against one keyframe only, which gets weak as movers cross the view
+  max_keyframe_gap: 10  # frames; a frame this many frames after the last keyframe is a keyframe candidate whatever its flow; 0 = flow only
   keyframe_thresh: 2.0  # 1/8-grid pixels; the second-newest keyframe is removed when its flow distance to the one before is below this
   beta: 0.3  # weight of the full flow vs the translation-only flow in the flow distance (DROID's beta)
   motion_model: constant_velocity  # initial pose of a new frame: extrapolate the last motion, or repeat the last pose
@@ -93,11 +93,11 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
   frontend_thresh: 6.0  # 1/8-grid pixels; proximity edges need a flow distance below this (DROID's TUM value 12 is too far for classical flow)
   proximity_sources: 5  # the newest keyframes that get proximity edges on each new keyframe
   max_factors: 48  # most active edges; the oldest are retired beyond it
-  max_new_pairs: 4  # most keyframe pairs without kept state (classical: no cached flow; network: no live edge) that one new keyframe's edge proposal adds, beyond the new keyframe's frontend_radius + 1 neighbours (always added); the nearest proposals (by flow distance) are kept first, the rest may be proposed again by later keyframes; bounds the per-keyframe flow work once the window is full (crowd, 3,000 frames: ~10 new pair flows per keyframe against ~3 in the first 200 frames); -1 = no bound (DROID)
+  max_new_pairs: 4  # most pairs with no cached flow or live edge a new keyframe adds beyond its frontend_radius + 1 neighbours (nearest first); -1 = no bound
   max_age: 25  # updates; older active edges become inactive (frozen target/weight, still in BA)
   use_inactive: true  # inactive edges within the window still enter the BA
-  inactive_margin: 3  # keyframes: inactive edges enter the BA (and are kept) only while both their frames are among the last frontend_window + this keyframes (DROID: 3); older ones are dropped, so the BA and the edge store stay bounded over a long run
-  max_inactive: 96  # most inactive edges kept for the BA (the newest retired; the oldest are dropped first): bounds the window BA's size when the camera keeps revisiting the window's view (crowd, 3,000 frames: 334 inactive edges, 1.3 s per BA call, before it); -1 = no bound (DROID)
+  inactive_margin: 3  # keyframes; inactive edges enter the BA (and are kept) only while both frames are among the last frontend_window + this (DROID: 3)
+  max_inactive: 96  # most inactive edges kept for the BA (the newest retired; the oldest dropped first); -1 = no bound (DROID)
   iters1: 2  # update+BA rounds for a new keyframe before the redundancy check (DROID: 4; the classical flow is cached per pair, so fewer suffice)
   iters2: 1  # further rounds when the keyframe is kept (DROID: 2)
   ba_iters: 2  # Gauss-Newton steps per update round
@@ -106,7 +106,7 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
   ba_disp_damping: 0.0001  # added to the inverse-depth diagonal (with DROID's eta when the operator gives it)
   ba_fixed_poses: 1  # the oldest poses of every BA window are held fixed (the gauge)
   ba_huber: 1.0  # 1/8-grid pixels; residuals (target - induced) beyond this are down-weighted by Huber's rule before each BA (0 = off)
-  depth_prior_weight: 1000.0  # alpha of the RGB-D prior alpha (1/D - d)^2, relative to squared grid-pixel residuals, per (1/m)^2 (1000: a 1 % error at 3 m weighs like 0.1 px; rotation-heavy motion leaves depth to the sensor)
+  depth_prior_weight: 1000.0  # alpha of the RGB-D prior alpha (1/D - d)^2 on inverse depth (1/m), relative to squared 1/8-grid pixel residuals
   depth_cell_min_valid: 0.5  # a grid cell gets a sensor-depth prior when at least this fraction of its pixels has depth
   depth_cell_max_spread: 0.1  # ... and its pixels' inverse depths spread by at most this fraction of their mean
   min_depth: 0.1  # metres; points closer to a camera are not valid correspondences
@@ -114,7 +114,7 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
   mask_min_static: 0.5  # a cell whose static fraction is below this gets weight 0 (else its fraction)
   mask_erode_cells: 0  # grow dynamic regions by this many cells before weighting
   mask_target_frame: true  # also weight by the target frame's mask where the cell lands (occlusion by movers)
-  refill: true  # SLAM loop: after the run, re-place every non-keyframe against its keyframe's final pose and mask (a second pass over the frames, like DROID-SLAM's trajectory filler); false = keep the online placement
+  refill: true  # re-place each non-keyframe against its keyframe's final pose and mask after the run (DROID-SLAM's trajectory filler); false = keep online
   filler_rounds: 1  # update + pose-only BA rounds placing a non-keyframe against its keyframe
   filler_ba_iters: 3  # Gauss-Newton steps per filler round
   global_ba: false  # finalize() runs a BA over all keyframes before filling in the trajectory
@@ -126,20 +126,20 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
 tracking:  # fine Gaussian tracking (dgslam.tracking), paper 3.3
   enabled: true  # fine tracking against the map; false = coarse pose only
   iters: 20  # adam solver: optimisation iterations per frame (paper: 20); gauss_newton uses gn_iters
-  opacity_threshold: 0.9  # tau_track: accumulated opacity above which a pixel is reliable (paper eq. 8; the paper gives no value)
-  w_color: 0.5  # lambda_1 of paper eq. 9 (colour L1 term)
-  w_depth: 0.1  # lambda_2 of paper eq. 9 (depth L1 term, metres); the paper gives no value: 0.1, its mapping depth weight (at 1.0 the depth term pulls the pose on real Kinect frames: fr1/rpy 60 frames 4.47 cm, at 0.1 3.71 cm; BENCHMARKS.md)
+  opacity_threshold: 0.9  # tau_track: accumulated opacity above which a pixel is reliable (paper eq. (9); the paper gives no value)
+  w_color: 0.5  # lambda_1 of paper eq. (10) (colour L1 term)
+  w_depth: 0.1  # lambda_2 of paper eq. (10) (depth L1 term, metres); the paper gives no value: its mapping depth weight
   lr_translation: 0.001  # adam solver: Adam step size of the translation part of the left twist, metres
   lr_rotation: 0.001  # adam solver: Adam step size of the rotation part of the left twist, radians
   downscale: 1  # render at 1/downscale of the working resolution (speed); auto = 2 on a CPU, 1 on CUDA (dgslam/slam/resolution.py)
   min_reliable_fraction: 0.1  # fewer reliable static pixels than this fraction of the image -> keep the coarse pose
   max_jump_translation: 0.05  # metres; refined pose further than this from the coarse pose -> failure, coarse pose kept
   max_jump_rotation: 0.05  # radians; refined rotation further than this from the coarse one -> failure, coarse pose kept
-  keyframe_every: 5  # without the front end (frontend.enabled: false): every n-th frame is a keyframe (mapped); every frame is fine-tracked from a constant-velocity start
-  outlier_depth_residual: 0.1  # metres; pixels whose rendered depth at the coarse pose differs from the sensor depth by more than this are left out of fine tracking (dynamic parts the motion mask missed, map holes); 0 = off
-  depth_bias_correction: true  # subtract the map's rendered-minus-sensor depth bias, measured at the last mapped keyframe (FineTracker.measure_depth_bias), from the rendered depth; false = the paper's raw depth term
+  keyframe_every: 5  # without the front end: every n-th frame is a keyframe (mapped); every frame is fine-tracked from a constant-velocity start
+  outlier_depth_residual: 0.1  # metres; fine tracking leaves out pixels whose rendered depth at the coarse pose differs more from the sensor's; 0 = off
+  depth_bias_correction: true  # subtract the map's rendered-minus-sensor depth bias, measured at the last mapped keyframe, from rendered depth; false = raw (paper)
   explode_factor: 4.0  # loss above this multiple of the starting loss (or non-finite) -> stop, failure logged
-  solver: gauss_newton  # adam: the paper's first-order steps (iters, lr_*); gauss_newton: Levenberg-Marquardt on the same L1 cost with the analytic render Jacobian (dgslam.tracking.gauss_newton), one render per iteration
+  solver: gauss_newton  # adam = the paper's first-order steps (iters, lr_*); gauss_newton = Levenberg-Marquardt, same L1 cost, analytic render Jacobian
   gn_iters: 10  # gauss_newton: iterations (each renders once; rejected steps raise the damping)
   gn_damping: 0.001  # gauss_newton: starting Levenberg-Marquardt damping, relative to the diagonal
   gn_min_step: 1.0e-05  # gauss_newton: stop once an accepted step moves every twist component less than this (m / rad)
@@ -149,9 +149,9 @@ tracking:  # fine Gaussian tracking (dgslam.tracking), paper 3.3
   gn_edge_ratio: 0.05  # gauss_newton: a rendered depth step between neighbours above this fraction of the depth is an occlusion edge (no Jacobian there)
   exposure: true  # gauss_newton: estimate the frame's affine brightness exp(a) C + b against the map (auto-exposure); false = none
   exposure_prior: 0.01  # gauss_newton: ridge weight pulling (a, b) towards their starting values (the last keyframe's)
-  write_back: init  # with the front end: init = the refined keyframe pose is the front end's new value, which its later BAs may move; pin = those BAs hold it fixed (the map's evidence wins), when the pixel evidence suffices (pin_min_reliable)
-  pin_min_reliable: 0.5  # write_back pin: a refined pose is pinned only when at least this fraction of the image was static and reliable (else it is written back as init)
-  fusion: evidence  # with the front end: evidence = the fine pose is followed from the coarse one only as far as the front end's flow residual of the keyframe allows (fusion_flow_tolerance; Frontend.pose_cost); fine = an accepted fine pose replaces the coarse one (the paper's fixed order)
+  write_back: init  # init = the refined keyframe pose is the front end's new value (its BAs may move it); pin = its BAs hold it (when pin_min_reliable is met)
+  pin_min_reliable: 0.5  # write_back pin: pinned only when at least this fraction of the image is static and reliable (else written back as init)
+  fusion: evidence  # evidence = coarse -> fine only as far as the keyframe's flow residual allows (fusion_flow_tolerance); fine = accepted fine pose wins (paper)
   fusion_steps: 4  # evidence: points tried on the geodesic coarse -> fine (t = 1, (n-1)/n, ..., 1/n; up to 2 renders each)
   fusion_flow_tolerance: 0.1  # evidence: the keyframe's weighted flow residual may rise by at most this fraction over its value at the coarse pose
 recovery:  # tracking loss: unusable frames, pose checks, relocalisation (dgslam.tracking.recovery)
@@ -175,23 +175,23 @@ recovery:  # tracking loss: unusable frames, pose checks, relocalisation (dgslam
   confirm_consistent: 0.6  # relocalisation: the fitted pose must pass the consistency check against its keyframe with at least this agreement (and min_overlap)
 mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   iters: 40  # optimisation iterations per keyframe (paper: 40)
-  first_iters: 200  # optimisation iterations of the first keyframe (the initialisation: new Gaussians start at init_opacity and need more steps to become opaque, as MonoGS's and SplaTAM's longer initial mapping)
-  adaptive_iters: true  # per-keyframe iterations from how new the view is (its novelty: the fraction of its static pixels with depth where the map's accumulated opacity is below add_opacity_threshold): min_iters + (iters - min_iters) * min(1, novelty / novelty_full); false = always `iters` (the paper's value, the ceiling)
+  first_iters: 200  # optimisation iterations of the first keyframe (new Gaussians start at init_opacity and need more steps to become opaque)
+  adaptive_iters: true  # per-keyframe iterations: min_iters + (iters - min_iters) * min(1, novelty / novelty_full); false = always iters (the paper's)
   min_iters: 10  # adaptive_iters: iterations of a keyframe the map already covers
-  novelty_full: 0.2  # adaptive_iters: novelty at and above which a keyframe gets all `iters`
-  skip_novelty: 0.0  # a keyframe whose novelty is below this is not mapped at all (no adding, optimisation or pruning; the map keeps it out of its windows), unless the last skip_max_run keyframes were skipped too; 0 = map every keyframe
+  novelty_full: 0.2  # adaptive_iters: novelty (static depth pixels' fraction with map opacity < add_opacity_threshold) from which a keyframe gets all iters
+  skip_novelty: 0.0  # a keyframe whose novelty is below this is not mapped at all (nor kept in windows), at most skip_max_run in a row; 0 = map every keyframe
   skip_max_run: 2  # skip_novelty: at most this many keyframes in a row are skipped
   frames_per_iter: 1  # window keyframes rendered per iteration (taken round-robin, the current keyframe first)
   window_overlap: 2  # earlier keyframes with the largest overlap added to the window (besides the current and last one)
-  keyframes_in_memory: 100  # keyframes whose colour and depth stay in memory (the most recently used); the others' go to disk (RUN_DIR/spill/, written once, read back when a window or the outputs need them: dgslam/mapping/keyframe_store.py), so a long run's memory does not grow with its length; raised to at least max(2 + window_overlap, recheck_window) + 1 (what one mapping step touches); 0 = all in memory
+  keyframes_in_memory: 100  # keyframes whose colour/depth stay in memory (most recently used; raised to what a mapping step touches); the rest go to disk; 0 = all
   overlap_samples: 400  # pixels sampled (grid) to measure keyframe overlap
   downscale: 1  # map at 1/downscale of the working resolution (speed); auto = 2 on a CPU, 1 on CUDA (dgslam/slam/resolution.py)
-  w_color: 0.9  # lambda_1 of paper eq. 11 (colour L1)
-  w_ssim: 0.2  # lambda_2 of paper eq. 11 (1 - SSIM)
-  w_depth: 0.1  # lambda_3 of paper eq. 11 (depth L1, metres)
+  w_color: 0.9  # lambda_1 of paper eq. (12) (colour L1)
+  w_ssim: 0.2  # lambda_2 of paper eq. (12) (1 - SSIM)
+  w_depth: 0.1  # lambda_3 of paper eq. (12) (depth L1, metres)
   ssim_window: 11  # SSIM Gaussian window size, pixels
   ssim_sigma: 1.5  # SSIM Gaussian window standard deviation, pixels
-  lr_means: 0.001  # Adam step size of the Gaussian centres, metres (3DGS: 1.6e-4 x scene extent, ~1e-3 for a room; at 1e-4 the 40 iterations move a centre at most 4 mm and the map keeps a ~1 cm depth bias that pulls fine tracking)
+  lr_means: 0.001  # Adam step size of the Gaussian centres, metres (3DGS: 1.6e-4 x scene extent, ~1e-3 for a room)
   lr_log_scales: 0.001  # Adam step size of the log standard deviations
   lr_quats: 0.001  # Adam step size of the (unnormalised) quaternions
   lr_opacity_logits: 0.05  # Adam step size of the opacity logits
@@ -199,7 +199,7 @@ mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   lr_sh_rest: 0.000125  # Adam step size of the degree 1..3 SH coefficients
   init_opacity: 0.1  # opacity of a new Gaussian (paper 3.4)
   init_knn: 3  # new Gaussians' scale = mean distance to this many nearest neighbours (paper 3.4)
-  init_scale_factor: 0.5  # the kNN distance is multiplied by this (1 = the paper's rule; 0.5: new Gaussians' std is half their spacing, a thinner, more opaque surface: walking_xyz 60 frames, mesh accuracy 4.5 -> 3.5 cm)
+  init_scale_factor: 0.5  # multiplies the kNN distance (1 = the paper's rule; 0.5 = std half the spacing: a thinner, more opaque surface)
   init_scale_min: 0.002  # metres; lower clamp of a new Gaussian's scale
   init_scale_max: 0.1  # metres; upper clamp of a new Gaussian's scale (isolated points)
   first_radius_factor: 0.5  # the first frame's insertion radius is multiplied by this (paper: halved)
@@ -215,25 +215,25 @@ mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   add_stride: 1  # stage 2: pixels between candidate under-fitting pixels
   max_gaussians: 300000  # cap on the map size; adding stops (with a warning) when it binds
   prune_enabled: true  # both pruning stages (false: keep every Gaussian)
-  prune_opacity: 0.005  # tau_alpha of paper eq. 12
-  prune_max_scale: 0.4  # tau_s1 of paper eq. 12, metres
-  prune_axis_ratio: 36.0  # tau_s2 of paper eq. 12
-  prune_faded_opacity: 0.05  # faded Gaussians: seen from the current keyframe, at least prune_faded_age keyframes old and opacity still below this -> removed (not in the paper: noisy depth adds near-transparent fuzz off the surfaces in every view, and a long run's map grew without end, BENCHMARKS.md "Long runs"); 0 = off (the paper's rules only)
+  prune_opacity: 0.005  # tau_alpha of paper eq. (13)
+  prune_max_scale: 0.4  # tau_s1 of paper eq. (13), metres
+  prune_axis_ratio: 36.0  # tau_s2 of paper eq. (13)
+  prune_faded_opacity: 0.05  # opacity below which a Gaussian seen from the keyframe, prune_faded_age or more keyframes old, is removed (not in the paper); 0 = off
   prune_faded_age: 3  # keyframes a Gaussian is mapped before prune_faded_opacity applies to it (new ones start at init_opacity)
   recheck_delay: 2  # Gaussians added at keyframe k are rechecked at keyframe k + recheck_delay
   recheck_window: 4  # the recheck projects them into this many most recent keyframes
   recheck_min_observations: 2  # fewer consistent observations than this -> removed
   recheck_depth_tolerance: 0.05  # metres; |point z - keyframe depth| below this is a consistent observation
-  recheck_depth_tolerance_quad: 0.0  # metres per metre^2; the recheck's tolerance grows to recheck_depth_tolerance + this x depth^2 (a depth camera's noise and disparity step grow with depth^2)
-  recheck_unchecked_neutral: false  # true = a keyframe that cannot check a point (masked there, occluded, out of view, no depth) counts neither way: a point needs min(recheck_min_observations, its checking keyframes, at least 1) consistent observations, and is removed when a keyframe sees through it; false = recheck_min_observations consistent observations whatever the views
-  exposure: true  # a per-keyframe affine brightness exp(a) C + b (auto-exposure), started from fine tracking's estimate and optimised with the map; the first keyframe's is fixed (the map's colour scale); false = none
+  recheck_depth_tolerance_quad: 0.0  # metres per metre^2; tolerance = recheck_depth_tolerance + this x depth^2 (depth noise grows with depth^2)
+  recheck_unchecked_neutral: false  # true = views that cannot check a point (masked, occluded, outside, no depth) count neither way; false = they count against
+  exposure: true  # per-keyframe affine brightness exp(a) C + b, from fine tracking's estimate, optimised with the map (first keyframe's fixed); false = none
   lr_exposure: 0.01  # Adam step size of the keyframes' exposure (a, b)
-  defer_until_kept: false  # with the front end: true = map a keyframe only once the front end has kept it (its redundancy check at the next keyframe; dropped ones are never mapped); false = map every keyframe the front end admits (the default: the front end drops keyframes by flow distance, which is about poses, not map coverage; mapping only the kept ones lost walking_xyz completion 85 -> 59 %, BENCHMARKS.md)
-  trust: true  # per-pixel trust weights on the L1 terms (dgslam.mapping.trust): keyframe blur against the window, and a pixel's render residual against the same point's residuals in the other window keyframes
+  defer_until_kept: false  # true = map a keyframe only once the front end keeps it (at its next keyframe; dropped ones never); false = every admitted keyframe
+  trust: true  # per-pixel trust weights on the L1 terms (dgslam.mapping.trust): keyframe blur vs the window, residual vs the same point's in other keyframes
   trust_sigma: 0.1  # trust: residual excess (intensity in [0, 1]) over the other views' median at which a pixel's weight halves (Cauchy)
   trust_blur_power: 1.0  # trust: a keyframe's weight is min(1, sharpness / window median) to this power (0 = no blur weight)
   trust_radius: 1  # trust: pixels; a distrusted pixel's neighbours within this radius take its weight (min filter; 0 = none)
-  final_refine_iters: 0  # after the run: iterations of a joint refinement of every keyframe pose and the map (Mapper.refine_jointly, one keyframe per iteration); the refined poses replace the front end's before the trajectory filler; 0 = off
+  final_refine_iters: 0  # after the run: iterations jointly refining keyframe poses and map (Mapper.refine_jointly); its poses replace the front end's; 0 = off
   final_refine_lr_translation: 0.0005  # final refinement: Adam step size of the keyframes' translation twists, metres
   final_refine_lr_rotation: 0.0005  # final refinement: Adam step size of the keyframes' rotation twists, radians
 render:  # the rasterizer (dgslam.render)
@@ -262,8 +262,8 @@ output:  # what a run writes (dgslam.slam)
   preview_images: 4  # side-by-side previews (render | input | mask) of this many keyframes
   log_level: INFO  # log file verbosity (DEBUG, INFO, WARNING)
 slam:  # how the loop runs on the cores (dgslam.slam.worker, dgslam.utils.threads); changes speed only, never results
-  pipelined: true  # map each keyframe in a worker thread while the front end goes on with the next frames (dgslam/slam/worker.py); the only waits are the data dependencies, so the result is identical to false (the sequential order)
-  tracking_threads: 0  # torch/OpenMP threads of the tracking thread (front end, masks, fine tracking); 0 = automatic (dgslam/utils/threads.py: half the usable cores, at least 1)
-  mapping_threads: 0  # torch/OpenMP threads of the mapping tasks (the worker thread, or the loop's thread when sequential); 0 = automatic (the cores the tracking thread leaves, at least 1)
-  refill_threads: 0  # threads of the front end's trajectory filler at the end (frontend.refill; classical operator), each placing the frames after one keyframe; the same result for any count; 0 = automatic (slam.tracking_threads + slam.mapping_threads: every core the run uses)
+  pipelined: true  # map each keyframe in a worker thread while the front end goes on (dgslam/slam/worker.py); results identical to false (sequential)
+  tracking_threads: 0  # torch/OpenMP threads of the tracking thread (front end, masks, fine tracking); 0 = automatic (half the usable cores, at least 1)
+  mapping_threads: 0  # torch/OpenMP threads of the mapping tasks (worker, or loop thread when sequential); 0 = automatic (the cores tracking leaves, >= 1)
+  refill_threads: 0  # threads of the final trajectory filler (frontend.refill, classical flow); any count gives the same result; 0 = tracking + mapping threads
   prefetch_frames: 2  # frames loaded (decoded, undistorted) ahead in a reader thread while the current one is tracked; 0 = load in the loop

@@ -1,3 +1,3 @@
-# Ablation: no pruning (neither eq. 12 nor the recheck of new Gaussians). Apply with --ablation.
+# Ablation: no pruning (neither eq. (13) nor the recheck of new Gaussians). Apply with --ablation.
 mapping:
   prune_enabled: false

@@ -9,7 +9,7 @@ data:
   undistort: true  # fr1/fr2 frames are distorted (fr1 k1 0.26): undistorted before use (the default; fr3 has no distortion)
 masks:
   semantic:
-    provider: auto  # precomputed masks in <sequence>/semantic_mask/ when there, else the person segmenter if set up, else none (one warning line; environment.md)
+    provider: auto  # precomputed masks in <sequence>/semantic_mask/ if there, else the person segmenter if set up, else none (one warning; environment.md)
 # The Gaussian map and fine tracking: at half the working resolution on a CPU (160x120), full resolution on CUDA.
 # Explicit values (data.resize=[W, H], mapping.downscale=N) replace the automatic choice.
 mapping:

@@ -11,8 +11,8 @@ class DataConfig:
     root: str = "data"  # folder all dataset paths are relative to
     sequence: str = ""  # sequence folder, relative to root (absolute paths are kept)
     camera: str = ""  # tum/synthetic: fr1|fr2|fr3 or "FX,FY,CX,CY[,W,H]" (pixels); "" = from manifest.json or the sequence name
-    undistort: bool = True  # undistort colour (bilinear) and depth (nearest) with the camera's k1, k2, p1, p2, k3 where it has distortion (TUM fr1/fr2; fr3, BONN, synthetic have none: untouched); false = use the distorted frames as pinhole
-    retime_depth: bool = True  # the SLAM loop moves each depth image to its colour image's instant with the camera's constant-velocity motion (dgslam.slam.retime; TUM-layout depth timestamps; fr1/rpy: up to 20 ms apart); false = depth used as if taken with the colour
+    undistort: bool = True  # undistort colour (bilinear) and depth (nearest) by the camera's k1, k2, p1, p2, k3 where it has them (TUM fr1/fr2); false = use as pinhole
+    retime_depth: bool = True  # move each depth image to its colour image's instant at constant camera velocity (dgslam.slam.retime); false = as if simultaneous
     start: int = 0  # first frame index (after association)
     end: int = -1  # one past the last frame index; -1 = to the end
     stride: int = 1  # take every stride-th frame
@@ -31,4 +31,4 @@ class DataConfig:
     synthetic_frames: int = -1  # synthetic only: frames to generate; -1 = the preset's count
     synthetic_overrides: list[str] = field(default_factory=list)  # synthetic only: generator overrides, key.sub=value
     cache_dir: str = "~/.cache/dgslam"  # synthetic only: where generated sequences are kept
-    faults: list[str] = field(default_factory=list)  # faults injected into the loaded frames, for reliability tests and scripts/bench_recovery.py (dgslam/data/faults.py): KIND:FIRST-LAST with KIND drop|blackout|black|zero_depth|cover, repeat:I:N, time_back:I; ground truth untouched; [] = none
+    faults: list[str] = field(default_factory=list)  # injected faults (dgslam/data/faults.py): KIND:FIRST-LAST (KIND drop|blackout|black|zero_depth|cover), repeat:I:N, time_back:I; [] = none

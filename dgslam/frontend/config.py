@@ -21,7 +21,7 @@ class ClassicalFlowConfig:
     affine_ridge: float = 0.01  # ridge on the slopes of the per-cell affine flow fit (pixels^-2 per unit weight)
     reflow_cells: float = 1.0  # 1/8-grid px; recompute a cached pair when the induced coords moved this far (median) from those its flow started from
     max_reflows: int = 1  # times a pair's flow may be recomputed from newer induced coords
-    keep_retired: bool = True  # a pair whose edges leave the active graph (max_factors, max_age) keeps its cached flow while both frames stay in the operator: proposed again, it is not flowed again unless stale (reflow_cells); false = forget it (late in a 3,000-frame crowd run, 44 % of the keyframes' pair flows were of retired pairs proposed again)
+    keep_retired: bool = True  # a retired pair keeps its cached flow while both frames stay in the operator: re-proposed, it is re-flowed only if stale; false = forget it
     retry_zero_below: float = 0.25  # mean cell weight in [0, 1] below which a pair is also flowed from zero motion (the better kept); 0 = never
 
 
@@ -32,9 +32,9 @@ class FrontendConfig:
     classical: ClassicalFlowConfig = field(default_factory=ClassicalFlowConfig)  # the weight-free flow operator (dgslam.frontend.classical)
     # --- motion filter and keyframes (DROID-SLAM's TUM settings as the start; its grid-pixel thresholds x 8 where in working-res px)
     filter_thresh: float = 12.0  # working-res pixels; a frame becomes a keyframe candidate when its mean flow to the last keyframe exceeds this
-    filter_static: bool = True  # the motion filter's mean flow is taken over the last keyframe's static cells only (its motion mask as the front end holds it), so movers in front of a still camera admit no keyframes; false = every pixel (DROID)
+    filter_static: bool = True  # the motion filter's mean flow over the last keyframe's static cells only (movers admit no keyframes); false = every pixel (DROID)
     filter_min_static: float = 0.1  # filter_static: below this static fraction of the last keyframe's cells (the view filled by movers) every pixel counts again
-    max_keyframe_gap: int = 10  # frames; a frame this many frames after the last keyframe becomes a keyframe candidate whatever its flow (0 = flow only): non-keyframes are placed against one keyframe only, which gets weak as movers cross the view
+    max_keyframe_gap: int = 10  # frames; a frame this many frames after the last keyframe is a keyframe candidate whatever its flow; 0 = flow only
     keyframe_thresh: float = 2.0  # 1/8-grid pixels; the second-newest keyframe is removed when its flow distance to the one before is below this
     beta: float = 0.3  # weight of the full flow vs the translation-only flow in the flow distance (DROID's beta)
     motion_model: Literal["constant_velocity", "static"] = "constant_velocity"  # initial pose of a new frame: extrapolate the last motion, or repeat the last pose
@@ -45,11 +45,11 @@ class FrontendConfig:
     frontend_thresh: float = 6.0  # 1/8-grid pixels; proximity edges need a flow distance below this (DROID's TUM value 12 is too far for classical flow)
     proximity_sources: int = 5  # the newest keyframes that get proximity edges on each new keyframe
     max_factors: int = 48  # most active edges; the oldest are retired beyond it
-    max_new_pairs: int = 4  # most keyframe pairs without kept state (classical: no cached flow; network: no live edge) that one new keyframe's edge proposal adds, beyond the new keyframe's frontend_radius + 1 neighbours (always added); the nearest proposals (by flow distance) are kept first, the rest may be proposed again by later keyframes; bounds the per-keyframe flow work once the window is full (crowd, 3,000 frames: ~10 new pair flows per keyframe against ~3 in the first 200 frames); -1 = no bound (DROID)
+    max_new_pairs: int = 4  # most pairs with no cached flow or live edge a new keyframe adds beyond its frontend_radius + 1 neighbours (nearest first); -1 = no bound
     max_age: int = 25  # updates; older active edges become inactive (frozen target/weight, still in BA)
     use_inactive: bool = True  # inactive edges within the window still enter the BA
-    inactive_margin: int = 3  # keyframes: inactive edges enter the BA (and are kept) only while both their frames are among the last frontend_window + this keyframes (DROID: 3); older ones are dropped, so the BA and the edge store stay bounded over a long run
-    max_inactive: int = 96  # most inactive edges kept for the BA (the newest retired; the oldest are dropped first): bounds the window BA's size when the camera keeps revisiting the window's view (crowd, 3,000 frames: 334 inactive edges, 1.3 s per BA call, before it); -1 = no bound (DROID)
+    inactive_margin: int = 3  # keyframes; inactive edges enter the BA (and are kept) only while both frames are among the last frontend_window + this (DROID: 3)
+    max_inactive: int = 96  # most inactive edges kept for the BA (the newest retired; the oldest dropped first); -1 = no bound (DROID)
     iters1: int = 2  # update+BA rounds for a new keyframe before the redundancy check (DROID: 4; the classical flow is cached per pair, so fewer suffice)
     iters2: int = 1  # further rounds when the keyframe is kept (DROID: 2)
     # --- dense bundle adjustment (dgslam.frontend.ba)
@@ -59,17 +59,17 @@ class FrontendConfig:
     ba_disp_damping: float = 1e-4  # added to the inverse-depth diagonal (with DROID's eta when the operator gives it)
     ba_fixed_poses: int = 1  # the oldest poses of every BA window are held fixed (the gauge)
     ba_huber: float = 1.0  # 1/8-grid pixels; residuals (target - induced) beyond this are down-weighted by Huber's rule before each BA (0 = off)
-    depth_prior_weight: float = 1000.0  # alpha of the RGB-D prior alpha (1/D - d)^2, relative to squared grid-pixel residuals, per (1/m)^2 (1000: a 1 % error at 3 m weighs like 0.1 px; rotation-heavy motion leaves depth to the sensor)
+    depth_prior_weight: float = 1000.0  # alpha of the RGB-D prior alpha (1/D - d)^2 on inverse depth (1/m), relative to squared 1/8-grid pixel residuals
     depth_cell_min_valid: float = 0.5  # a grid cell gets a sensor-depth prior when at least this fraction of its pixels has depth
     depth_cell_max_spread: float = 0.1  # ... and its pixels' inverse depths spread by at most this fraction of their mean
     min_depth: float = 0.1  # metres; points closer to a camera are not valid correspondences
     min_disp: float = 1e-3  # 1/m; inverse depths are clamped to at least this (1 km)
-    # --- motion masks in the BA (paper eq. 7, Sigma_ij * M)
+    # --- motion masks in the BA (paper eq. (8), Sigma_ij * M)
     mask_min_static: float = 0.5  # a cell whose static fraction is below this gets weight 0 (else its fraction)
     mask_erode_cells: int = 0  # grow dynamic regions by this many cells before weighting
     mask_target_frame: bool = True  # also weight by the target frame's mask where the cell lands (occlusion by movers)
     # --- non-keyframes (trajectory filler) and the final global BA
-    refill: bool = True  # SLAM loop: after the run, re-place every non-keyframe against its keyframe's final pose and mask (a second pass over the frames, like DROID-SLAM's trajectory filler); false = keep the online placement
+    refill: bool = True  # re-place each non-keyframe against its keyframe's final pose and mask after the run (DROID-SLAM's trajectory filler); false = keep online
     filler_rounds: int = 1  # update + pose-only BA rounds placing a non-keyframe against its keyframe
     filler_ba_iters: int = 3  # Gauss-Newton steps per filler round
     global_ba: bool = False  # finalize() runs a BA over all keyframes before filling in the trajectory

@@ -8,23 +8,23 @@ from typing import Literal, Union
 @dataclass
 class MappingConfig:
     iters: int = 40  # optimisation iterations per keyframe (paper: 40)
-    first_iters: int = 200  # optimisation iterations of the first keyframe (the initialisation: new Gaussians start at init_opacity and need more steps to become opaque, as MonoGS's and SplaTAM's longer initial mapping)
-    adaptive_iters: bool = True  # per-keyframe iterations from how new the view is (its novelty: the fraction of its static pixels with depth where the map's accumulated opacity is below add_opacity_threshold): min_iters + (iters - min_iters) * min(1, novelty / novelty_full); false = always `iters` (the paper's value, the ceiling)
+    first_iters: int = 200  # optimisation iterations of the first keyframe (new Gaussians start at init_opacity and need more steps to become opaque)
+    adaptive_iters: bool = True  # per-keyframe iterations: min_iters + (iters - min_iters) * min(1, novelty / novelty_full); false = always iters (the paper's)
     min_iters: int = 10  # adaptive_iters: iterations of a keyframe the map already covers
-    novelty_full: float = 0.2  # adaptive_iters: novelty at and above which a keyframe gets all `iters`
-    skip_novelty: float = 0.0  # a keyframe whose novelty is below this is not mapped at all (no adding, optimisation or pruning; the map keeps it out of its windows), unless the last skip_max_run keyframes were skipped too; 0 = map every keyframe
+    novelty_full: float = 0.2  # adaptive_iters: novelty (static depth pixels' fraction with map opacity < add_opacity_threshold) from which a keyframe gets all iters
+    skip_novelty: float = 0.0  # a keyframe whose novelty is below this is not mapped at all (nor kept in windows), at most skip_max_run in a row; 0 = map every keyframe
     skip_max_run: int = 2  # skip_novelty: at most this many keyframes in a row are skipped
     frames_per_iter: int = 1  # window keyframes rendered per iteration (taken round-robin, the current keyframe first)
     window_overlap: int = 2  # earlier keyframes with the largest overlap added to the window (besides the current and last one)
-    keyframes_in_memory: int = 100  # keyframes whose colour and depth stay in memory (the most recently used); the others' go to disk (RUN_DIR/spill/, written once, read back when a window or the outputs need them: dgslam/mapping/keyframe_store.py), so a long run's memory does not grow with its length; raised to at least max(2 + window_overlap, recheck_window) + 1 (what one mapping step touches); 0 = all in memory
+    keyframes_in_memory: int = 100  # keyframes whose colour/depth stay in memory (most recently used; raised to what a mapping step touches); the rest go to disk; 0 = all
     overlap_samples: int = 400  # pixels sampled (grid) to measure keyframe overlap
     downscale: Union[int, Literal["auto"]] = 1  # map at 1/downscale of the working resolution (speed); auto = 2 on a CPU, 1 on CUDA (dgslam/slam/resolution.py)
-    w_color: float = 0.9  # lambda_1 of paper eq. 11 (colour L1)
-    w_ssim: float = 0.2  # lambda_2 of paper eq. 11 (1 - SSIM)
-    w_depth: float = 0.1  # lambda_3 of paper eq. 11 (depth L1, metres)
+    w_color: float = 0.9  # lambda_1 of paper eq. (12) (colour L1)
+    w_ssim: float = 0.2  # lambda_2 of paper eq. (12) (1 - SSIM)
+    w_depth: float = 0.1  # lambda_3 of paper eq. (12) (depth L1, metres)
     ssim_window: int = 11  # SSIM Gaussian window size, pixels
     ssim_sigma: float = 1.5  # SSIM Gaussian window standard deviation, pixels
-    lr_means: float = 0.001  # Adam step size of the Gaussian centres, metres (3DGS: 1.6e-4 x scene extent, ~1e-3 for a room; at 1e-4 the 40 iterations move a centre at most 4 mm and the map keeps a ~1 cm depth bias that pulls fine tracking)
+    lr_means: float = 0.001  # Adam step size of the Gaussian centres, metres (3DGS: 1.6e-4 x scene extent, ~1e-3 for a room)
     lr_log_scales: float = 0.001  # Adam step size of the log standard deviations
     lr_quats: float = 0.001  # Adam step size of the (unnormalised) quaternions
     lr_opacity_logits: float = 0.05  # Adam step size of the opacity logits
@@ -32,7 +32,7 @@ class MappingConfig:
     lr_sh_rest: float = 0.000125  # Adam step size of the degree 1..3 SH coefficients
     init_opacity: float = 0.1  # opacity of a new Gaussian (paper 3.4)
     init_knn: int = 3  # new Gaussians' scale = mean distance to this many nearest neighbours (paper 3.4)
-    init_scale_factor: float = 0.5  # the kNN distance is multiplied by this (1 = the paper's rule; 0.5: new Gaussians' std is half their spacing, a thinner, more opaque surface: walking_xyz 60 frames, mesh accuracy 4.5 -> 3.5 cm)
+    init_scale_factor: float = 0.5  # multiplies the kNN distance (1 = the paper's rule; 0.5 = std half the spacing: a thinner, more opaque surface)
     init_scale_min: float = 0.002  # metres; lower clamp of a new Gaussian's scale
     init_scale_max: float = 0.1  # metres; upper clamp of a new Gaussian's scale (isolated points)
     first_radius_factor: float = 0.5  # the first frame's insertion radius is multiplied by this (paper: halved)
@@ -48,24 +48,24 @@ class MappingConfig:
     add_stride: int = 1  # stage 2: pixels between candidate under-fitting pixels
     max_gaussians: int = 300000  # cap on the map size; adding stops (with a warning) when it binds
     prune_enabled: bool = True  # both pruning stages (false: keep every Gaussian)
-    prune_opacity: float = 0.005  # tau_alpha of paper eq. 12
-    prune_max_scale: float = 0.4  # tau_s1 of paper eq. 12, metres
-    prune_axis_ratio: float = 36.0  # tau_s2 of paper eq. 12
-    prune_faded_opacity: float = 0.05  # faded Gaussians: seen from the current keyframe, at least prune_faded_age keyframes old and opacity still below this -> removed (not in the paper: noisy depth adds near-transparent fuzz off the surfaces in every view, and a long run's map grew without end, BENCHMARKS.md "Long runs"); 0 = off (the paper's rules only)
+    prune_opacity: float = 0.005  # tau_alpha of paper eq. (13)
+    prune_max_scale: float = 0.4  # tau_s1 of paper eq. (13), metres
+    prune_axis_ratio: float = 36.0  # tau_s2 of paper eq. (13)
+    prune_faded_opacity: float = 0.05  # opacity below which a Gaussian seen from the keyframe, prune_faded_age or more keyframes old, is removed (not in the paper); 0 = off
     prune_faded_age: int = 3  # keyframes a Gaussian is mapped before prune_faded_opacity applies to it (new ones start at init_opacity)
     recheck_delay: int = 2  # Gaussians added at keyframe k are rechecked at keyframe k + recheck_delay
     recheck_window: int = 4  # the recheck projects them into this many most recent keyframes
     recheck_min_observations: int = 2  # fewer consistent observations than this -> removed
     recheck_depth_tolerance: float = 0.05  # metres; |point z - keyframe depth| below this is a consistent observation
-    recheck_depth_tolerance_quad: float = 0.0  # metres per metre^2; the recheck's tolerance grows to recheck_depth_tolerance + this x depth^2 (a depth camera's noise and disparity step grow with depth^2)
-    recheck_unchecked_neutral: bool = False  # true = a keyframe that cannot check a point (masked there, occluded, out of view, no depth) counts neither way: a point needs min(recheck_min_observations, its checking keyframes, at least 1) consistent observations, and is removed when a keyframe sees through it; false = recheck_min_observations consistent observations whatever the views
-    exposure: bool = True  # a per-keyframe affine brightness exp(a) C + b (auto-exposure), started from fine tracking's estimate and optimised with the map; the first keyframe's is fixed (the map's colour scale); false = none
+    recheck_depth_tolerance_quad: float = 0.0  # metres per metre^2; tolerance = recheck_depth_tolerance + this x depth^2 (depth noise grows with depth^2)
+    recheck_unchecked_neutral: bool = False  # true = views that cannot check a point (masked, occluded, outside, no depth) count neither way; false = they count against
+    exposure: bool = True  # per-keyframe affine brightness exp(a) C + b, from fine tracking's estimate, optimised with the map (first keyframe's fixed); false = none
     lr_exposure: float = 0.01  # Adam step size of the keyframes' exposure (a, b)
-    defer_until_kept: bool = False  # with the front end: true = map a keyframe only once the front end has kept it (its redundancy check at the next keyframe; dropped ones are never mapped); false = map every keyframe the front end admits (the default: the front end drops keyframes by flow distance, which is about poses, not map coverage; mapping only the kept ones lost walking_xyz completion 85 -> 59 %, BENCHMARKS.md)
-    trust: bool = True  # per-pixel trust weights on the L1 terms (dgslam.mapping.trust): keyframe blur against the window, and a pixel's render residual against the same point's residuals in the other window keyframes
+    defer_until_kept: bool = False  # true = map a keyframe only once the front end keeps it (at its next keyframe; dropped ones never); false = every admitted keyframe
+    trust: bool = True  # per-pixel trust weights on the L1 terms (dgslam.mapping.trust): keyframe blur vs the window, residual vs the same point's in other keyframes
     trust_sigma: float = 0.1  # trust: residual excess (intensity in [0, 1]) over the other views' median at which a pixel's weight halves (Cauchy)
     trust_blur_power: float = 1.0  # trust: a keyframe's weight is min(1, sharpness / window median) to this power (0 = no blur weight)
     trust_radius: int = 1  # trust: pixels; a distrusted pixel's neighbours within this radius take its weight (min filter; 0 = none)
-    final_refine_iters: int = 0  # after the run: iterations of a joint refinement of every keyframe pose and the map (Mapper.refine_jointly, one keyframe per iteration); the refined poses replace the front end's before the trajectory filler; 0 = off
+    final_refine_iters: int = 0  # after the run: iterations jointly refining keyframe poses and map (Mapper.refine_jointly); its poses replace the front end's; 0 = off
     final_refine_lr_translation: float = 0.0005  # final refinement: Adam step size of the keyframes' translation twists, metres
     final_refine_lr_rotation: float = 0.0005  # final refinement: Adam step size of the keyframes' rotation twists, radians

@@ -19,10 +19,10 @@ from dgslam.tracking.recovery import RecoveryConfig
 
 @dataclass
 class PipelineConfig:
-    pipelined: bool = True  # map each keyframe in a worker thread while the front end goes on with the next frames (dgslam/slam/worker.py); the only waits are the data dependencies, so the result is identical to false (the sequential order)
-    tracking_threads: int = 0  # torch/OpenMP threads of the tracking thread (front end, masks, fine tracking); 0 = automatic (dgslam/utils/threads.py: half the usable cores, at least 1)
-    mapping_threads: int = 0  # torch/OpenMP threads of the mapping tasks (the worker thread, or the loop's thread when sequential); 0 = automatic (the cores the tracking thread leaves, at least 1)
-    refill_threads: int = 0  # threads of the front end's trajectory filler at the end (frontend.refill; classical operator), each placing the frames after one keyframe; the same result for any count; 0 = automatic (slam.tracking_threads + slam.mapping_threads: every core the run uses)
+    pipelined: bool = True  # map each keyframe in a worker thread while the front end goes on (dgslam/slam/worker.py); results identical to false (sequential)
+    tracking_threads: int = 0  # torch/OpenMP threads of the tracking thread (front end, masks, fine tracking); 0 = automatic (half the usable cores, at least 1)
+    mapping_threads: int = 0  # torch/OpenMP threads of the mapping tasks (worker, or loop thread when sequential); 0 = automatic (the cores tracking leaves, >= 1)
+    refill_threads: int = 0  # threads of the final trajectory filler (frontend.refill, classical flow); any count gives the same result; 0 = tracking + mapping threads
     prefetch_frames: int = 2  # frames loaded (decoded, undistorted) ahead in a reader thread while the current one is tracked; 0 = load in the loop
 
 

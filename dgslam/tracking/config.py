@@ -9,20 +9,20 @@ from typing import Union, Literal
 class TrackingConfig:
     enabled: bool = True  # fine tracking against the map; false = coarse pose only
     iters: int = 20  # adam solver: optimisation iterations per frame (paper: 20); gauss_newton uses gn_iters
-    opacity_threshold: float = 0.9  # tau_track: accumulated opacity above which a pixel is reliable (paper eq. 8; the paper gives no value)
-    w_color: float = 0.5  # lambda_1 of paper eq. 9 (colour L1 term)
-    w_depth: float = 0.1  # lambda_2 of paper eq. 9 (depth L1 term, metres); the paper gives no value: 0.1, its mapping depth weight (at 1.0 the depth term pulls the pose on real Kinect frames: fr1/rpy 60 frames 4.47 cm, at 0.1 3.71 cm; BENCHMARKS.md)
+    opacity_threshold: float = 0.9  # tau_track: accumulated opacity above which a pixel is reliable (paper eq. (9); the paper gives no value)
+    w_color: float = 0.5  # lambda_1 of paper eq. (10) (colour L1 term)
+    w_depth: float = 0.1  # lambda_2 of paper eq. (10) (depth L1 term, metres); the paper gives no value: its mapping depth weight
     lr_translation: float = 0.001  # adam solver: Adam step size of the translation part of the left twist, metres
     lr_rotation: float = 0.001  # adam solver: Adam step size of the rotation part of the left twist, radians
     downscale: Union[int, Literal["auto"]] = 1  # render at 1/downscale of the working resolution (speed); auto = 2 on a CPU, 1 on CUDA (dgslam/slam/resolution.py)
     min_reliable_fraction: float = 0.1  # fewer reliable static pixels than this fraction of the image -> keep the coarse pose
     max_jump_translation: float = 0.05  # metres; refined pose further than this from the coarse pose -> failure, coarse pose kept
     max_jump_rotation: float = 0.05  # radians; refined rotation further than this from the coarse one -> failure, coarse pose kept
-    keyframe_every: int = 5  # without the front end (frontend.enabled: false): every n-th frame is a keyframe (mapped); every frame is fine-tracked from a constant-velocity start
-    outlier_depth_residual: float = 0.1  # metres; pixels whose rendered depth at the coarse pose differs from the sensor depth by more than this are left out of fine tracking (dynamic parts the motion mask missed, map holes); 0 = off
-    depth_bias_correction: bool = True  # subtract the map's rendered-minus-sensor depth bias, measured at the last mapped keyframe (FineTracker.measure_depth_bias), from the rendered depth; false = the paper's raw depth term
+    keyframe_every: int = 5  # without the front end: every n-th frame is a keyframe (mapped); every frame is fine-tracked from a constant-velocity start
+    outlier_depth_residual: float = 0.1  # metres; fine tracking leaves out pixels whose rendered depth at the coarse pose differs more from the sensor's; 0 = off
+    depth_bias_correction: bool = True  # subtract the map's rendered-minus-sensor depth bias, measured at the last mapped keyframe, from rendered depth; false = raw (paper)
     explode_factor: float = 4.0  # loss above this multiple of the starting loss (or non-finite) -> stop, failure logged
-    solver: Literal["adam", "gauss_newton"] = "gauss_newton"  # adam: the paper's first-order steps (iters, lr_*); gauss_newton: Levenberg-Marquardt on the same L1 cost with the analytic render Jacobian (dgslam.tracking.gauss_newton), one render per iteration
+    solver: Literal["adam", "gauss_newton"] = "gauss_newton"  # adam = the paper's first-order steps (iters, lr_*); gauss_newton = Levenberg-Marquardt, same L1 cost, analytic render Jacobian
     gn_iters: int = 10  # gauss_newton: iterations (each renders once; rejected steps raise the damping)
     gn_damping: float = 0.001  # gauss_newton: starting Levenberg-Marquardt damping, relative to the diagonal
     gn_min_step: float = 1e-5  # gauss_newton: stop once an accepted step moves every twist component less than this (m / rad)
@@ -32,8 +32,8 @@ class TrackingConfig:
     gn_edge_ratio: float = 0.05  # gauss_newton: a rendered depth step between neighbours above this fraction of the depth is an occlusion edge (no Jacobian there)
     exposure: bool = True  # gauss_newton: estimate the frame's affine brightness exp(a) C + b against the map (auto-exposure); false = none
     exposure_prior: float = 0.01  # gauss_newton: ridge weight pulling (a, b) towards their starting values (the last keyframe's)
-    write_back: Literal["init", "pin"] = "init"  # with the front end: init = the refined keyframe pose is the front end's new value, which its later BAs may move; pin = those BAs hold it fixed (the map's evidence wins), when the pixel evidence suffices (pin_min_reliable)
-    pin_min_reliable: float = 0.5  # write_back pin: a refined pose is pinned only when at least this fraction of the image was static and reliable (else it is written back as init)
-    fusion: Literal["fine", "evidence"] = "evidence"  # with the front end: evidence = the fine pose is followed from the coarse one only as far as the front end's flow residual of the keyframe allows (fusion_flow_tolerance; Frontend.pose_cost); fine = an accepted fine pose replaces the coarse one (the paper's fixed order)
+    write_back: Literal["init", "pin"] = "init"  # init = the refined keyframe pose is the front end's new value (its BAs may move it); pin = its BAs hold it (when pin_min_reliable is met)
+    pin_min_reliable: float = 0.5  # write_back pin: pinned only when at least this fraction of the image is static and reliable (else written back as init)
+    fusion: Literal["fine", "evidence"] = "evidence"  # evidence = coarse -> fine only as far as the keyframe's flow residual allows (fusion_flow_tolerance); fine = accepted fine pose wins (paper)
     fusion_steps: int = 4  # evidence: points tried on the geodesic coarse -> fine (t = 1, (n-1)/n, ..., 1/n; up to 2 renders each)
     fusion_flow_tolerance: float = 0.1  # evidence: the keyframe's weighted flow residual may rise by at most this fraction over its value at the coarse pose
