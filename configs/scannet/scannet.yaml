@@ -7,7 +7,7 @@ data:
   dataset: scannet
   crop_edge: 10  # the registered colour/depth have dark, invalid borders; 10 px as NICE-SLAM crops
   scannet_fps: 30.0
-# Working resolution of DG-SLAM on a 2-core CPU (see BENCHMARKS.md "SLAM"): Gaussian map and fine tracking at half
+# Working resolution of DG-SLAM on a 2-core CPU (see BENCHMARKS.md "Whole SLAM"): Gaussian map and fine tracking at half
 # the frame size (the loader's 640x480 minus the crop); add data.resize to shrink the front end's frames too.
 mapping:
   downscale: 2

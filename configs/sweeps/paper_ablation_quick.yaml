@@ -1,6 +1,6 @@
 # The paper ablation (paper_ablation.yaml) cut to what a 2-core CPU runs in about half an hour: the balloon preset
 # (an "undefined" dynamic object, the paper's reason to ablate on BONN) and the first real fr1/rpy segment, 40 frames
-# each. BENCHMARKS.md "Ablation" was measured with it.
+# each. BENCHMARKS.md "Sweeps and the paper ablation" was measured with it.
 #   dgslam sweep configs/sweeps/paper_ablation_quick.yaml --out output/paper_ablation_quick
 reference: full
 frames: 40
