@@ -151,23 +151,23 @@ tracking:  # fine Gaussian tracking (dgslam.tracking), paper 3.3
   fusion_steps: 4  # evidence: points tried on the geodesic coarse -> fine (t = 1, (n-1)/n, ..., 1/n; up to 2 renders each)
   fusion_flow_tolerance: 0.1  # evidence: the keyframe's weighted flow residual may rise by at most this fraction over its value at the coarse pose
 recovery:  # tracking loss: unusable frames, pose checks, relocalisation (dgslam.tracking.recovery)
-  enabled: true  # detect tracking loss, stop tracking and mapping while lost, relocalise against the mapped keyframes (dgslam/tracking/recovery.py); false = every frame is tracked whatever happens
+  enabled: true  # detect tracking loss, pause tracking and mapping while lost, relocalise against mapped keyframes; false = track every frame
   min_valid_depth: 0.2  # a frame is usable only when at least this fraction of its pixels has valid depth
   min_image_std: 0.03  # ... and the standard deviation of its grey levels ([0, 1]) is at least this (black, covered, blacked-out frames fall below)
   check_stride: 4  # pixels between the samples of the consistency check (working resolution)
   depth_tolerance: 0.05  # a sample agrees with the keyframe when its depth there is within this fraction of the keyframe's depth ...
   depth_tolerance_min: 0.03  # ... or within this many metres, whichever is larger
   min_overlap: 0.15  # lost when fewer than this fraction of the frame's static depth samples land inside the reference keyframe on valid static depth
-  min_consistent: 0.4  # lost when fewer than this fraction of the samples that land there agree with its depth (correct poses: 83-98 % on fr1/rpy, 89-100 % on the synthetic presets, 1st percentiles; poses lost after a gap: 0-10 %)
-  min_photometric: 0.5  # ... or when the grey levels of those samples correlate (normalised cross-correlation) less than this with the keyframe's at the same points; -1 = not used
-  min_fine_reliable: 0.0  # keyframes: lost when fine tracking ran and found less than this fraction of the image static and reliable against the map; 0 = not used (the default: a keyframe that looks mostly at unmapped space has a low fraction too, and the consistency check already catches a wrong pose)
+  min_consistent: 0.4  # lost when fewer than this fraction of the samples landing on the last keyframe agree with its depth (calibration: BENCHMARKS.md)
+  min_photometric: 0.5  # ... or when those samples' grey levels correlate (NCC) less than this with the keyframe's at the same points; -1 = not used
+  min_fine_reliable: 0.0  # keyframes: lost when fine tracking ran and found less than this fraction of the image static and reliable; 0 = not used
   candidates: 4  # relocalisation: keyframes tried per frame (most similar thumbnails first; the last good keyframe always among them)
   thumbnail: 32  # relocalisation: thumbnail width in pixels for the similarity ranking (zero-mean, unit-norm grey)
   ransac_iters: 200  # relocalisation: RANSAC samples of the rigid fit
   ransac_threshold: 0.05  # relocalisation: metres; a correspondence is an inlier when the fit moves it this close to its match
   min_inliers: 30  # relocalisation: a fit needs at least this many inlier correspondences ...
   min_inlier_fraction: 0.3  # ... and at least this fraction of the correspondences the flow gave
-  min_overlap_agreeing: 0.05  # tracking check: an overlap below min_overlap but at least this passes when the agreement is at least confirm_consistent (relocalisation always needs min_overlap)
+  min_overlap_agreeing: 0.05  # tracking check: an overlap in [this, min_overlap) passes when agreement >= confirm_consistent (relocalisation needs min_overlap)
   confirm_consistent: 0.6  # relocalisation: the fitted pose must pass the consistency check against its keyframe with at least this agreement (and min_overlap)
 mapping:  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
   iters: 40  # optimisation iterations per keyframe (paper: 40)
@@ -241,7 +241,7 @@ eval:  # evaluation after the run (dgslam.eval)
 output:  # what a run writes (dgslam.slam)
   dir: output/run  # output folder; scripts' --out overrides it
   save_every: 20  # frames between periodic writes of the trajectory so far (crash safety)
-  checkpoint_every: 1  # keyframes between checkpoints (RUN_DIR/checkpoint/, everything run_slam.py --resume needs to continue the run exactly; dgslam/slam/checkpoint.py); 0 = none (a Ctrl-C still writes one); removed when the run finishes
+  checkpoint_every: 1  # keyframes between checkpoints (RUN_DIR/checkpoint/, for --resume; removed when the run ends); 0 = none (Ctrl-C still writes one)
   mesh: true  # fuse a mesh from rendered depth/colour at the keyframe poses (Open3D TSDF)
   mesh_voxel: 0.02  # TSDF voxel size, metres
   mesh_trunc: 0.08  # TSDF truncation distance, metres

@@ -1,4 +1,4 @@
-"""Rendering losses of mapping (paper eq. 10-11) and tracking (paper eq. 9): masked L1 and masked SSIM.
+"""Rendering losses of mapping (paper eqs. (11)-(12)) and tracking (paper eq. (10)): masked L1 and masked SSIM.
 
 All images are channel-first: colour ``[3, H, W]`` in [0, 1], depth ``[H, W]`` metres, masks ``[H, W]`` bool.
 """
@@ -90,7 +90,7 @@ def mapping_loss(
     ssim_sigma: float = 1.5,
     weight: Tensor | None = None,
 ) -> tuple[Tensor, dict[str, float]]:
-    """Paper eq. 11: ``w_color L1(colour) + w_ssim (1 - SSIM) + w_depth L1(depth)``, all over static pixels.
+    """Paper eq. (12): ``w_color L1(colour) + w_ssim (1 - SSIM) + w_depth L1(depth)``, all over static pixels.
 
     Args:
         color, target_color: ``[3, H, W]``; depth, target_depth: ``[H, W]`` metres (target 0 = invalid);

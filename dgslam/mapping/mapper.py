@@ -8,7 +8,7 @@ per raw parameter, learning rates from ``mapping.lr_*``) and the keyframes it ha
    cover, :func:`dgslam.mapping.adding.novelty`);
 1. adaptive adding from that render (:mod:`dgslam.mapping.adding`); on the first keyframe this is the
    initialisation (every static pixel is a candidate, radius times ``first_radius_factor``);
-2. iterations of paper eq. 11 over the window (current, last and most overlapping keyframes): ``mapping.iters``
+2. iterations of paper eq. (12) over the window (current, last and most overlapping keyframes): ``mapping.iters``
    (the paper's 40), or with ``mapping.adaptive_iters`` fewer for a view the map already explains, down to
    ``min_iters``;
 3. pruning stage 1 among the Gaussians seen from the current view, and stage 2, the recheck of the Gaussians
@@ -279,7 +279,7 @@ class Mapper:
         stats.added_stage1 = int((st == 1).sum())
         stats.added_stage2 = int((st == 2).sum())
 
-    # ------------------------------------------------------------------ optimisation (paper eq. 11)
+    # ------------------------------------------------------------------ optimisation (paper eq. (12))
     def _optimise(self, window: list[MapKeyframe], stats: MappingStats, iters: int) -> None:
         cfg = self.cfg
         if len(self.gmap) == 0 or iters <= 0:

@@ -1,4 +1,4 @@
-"""Two-stage Gaussian pruning (paper 3.4, eq. 12).
+"""Two-stage Gaussian pruning (paper 3.4, eq. (13)).
 
 Stage 1 (:func:`prune_by_rules`): among Gaussians seen from the current view, delete those with opacity below
 ``tau_alpha``, largest scale above ``tau_s1`` (metres) or axis ratio max/min above ``tau_s2``.
@@ -33,7 +33,7 @@ Tensor = torch.Tensor
 def prune_by_rules(
     opacities: Tensor, scales: Tensor, seen: Tensor, tau_alpha: float, tau_s1: float, tau_s2: float
 ) -> Tensor:
-    """``[N] bool`` Gaussians to delete: ``seen & (o < tau_alpha | max(s) > tau_s1 | max(s)/min(s) > tau_s2)`` (eq. 12).
+    """``[N] bool`` Gaussians to delete: ``seen & (o < tau_alpha | max(s) > tau_s1 | max(s)/min(s) > tau_s2)`` (eq. (13)).
 
     Args: opacities ``[N]`` in (0, 1); scales ``[N, 3]`` metres (activated); seen ``[N]`` bool (visible in the current view).
     """

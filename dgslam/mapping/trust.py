@@ -1,6 +1,6 @@
 """Which pixels to trust in mapping: training-free per-pixel weights beside the motion mask.
 
-Two weights multiply the colour and depth L1 terms of paper eq. 11 (the motion mask still zeroes dynamic pixels):
+Two weights multiply the colour and depth L1 terms of paper eq. (12) (the motion mask still zeroes dynamic pixels):
 
 * **blur** (:func:`blur_weights`): one weight per keyframe from its sharpness (mean squared grey-level gradient)
   against the window's median, ``min(1, s_k / median(s)) ** mapping.trust_blur_power``: a frame blurred by fast motion

@@ -1,6 +1,6 @@
 """Motion masks (paper section 3.2): depth-warp masks over a keyframe window fused with a semantic prior.
 
-* :mod:`dgslam.masks.depth_warp`: eq. 5 per keyframe pair, the window logic of eq. 6.
+* :mod:`dgslam.masks.depth_warp`: eq. (6) per keyframe pair, the window logic of eq. (7).
 * :mod:`dgslam.masks.fusion`: union with the semantic mask, dilation, the 1/8-resolution BA weights.
 * :mod:`dgslam.masks.generator`: :class:`MotionMaskGenerator`, what the SLAM loop calls.
 * :mod:`dgslam.masks.semantic`: semantic-prior providers.

@@ -1,4 +1,4 @@
-"""Depth-warp masks (paper section 3.2, eq. 5) and their combination over a keyframe window.
+"""Depth-warp masks (paper section 3.2, eq. (6)) and their combination over a keyframe window.
 
 For keyframe i and an associated keyframe j, every valid pixel p of ``D_i`` is back-projected,
 moved by ``T_ji = inv(T_wj) @ T_wi`` (poses are camera-to-world, see :mod:`dgslam.geometry.se3`)
@@ -24,7 +24,7 @@ prior and to the window. ``residual="relative"`` divides by the warped depth, so
 closer to the surface behind them than 0.6 m (a box on the floor, a balloon near a wall); the
 Kinect noise relative to depth grows with depth, so far surfaces are where it false-alarms first.
 
-The paper's eq. 5 compares ``D_j(p_ij)`` with ``D_i(p_i)``; we compare with the warped depth
+The paper's eq. (6) compares ``D_j(p_ij)`` with ``D_i(p_i)``; we compare with the warped depth
 ``z_ij``, which is the same for a pure rotation-free small motion and correct for large ones.
 
 ``D_j`` is read at the nearest pixel (default) or bilinearly over the valid of the four
@@ -37,7 +37,7 @@ Votes: a pair (i, j) votes on pixel p only where D_i(p) is valid, the warped poi
 of camera j, the warped pixel lies inside j, and at least one sampled D_j there is valid. A
 pixel without a vote is never marked by that pair.
 
-Window (paper eq. 6): the paper intersects the per-pair *static* masks. A pixel is static
+Window (paper eq. (7)): the paper intersects the per-pair *static* masks. A pixel is static
 only where every voting pair finds it static, i.e. it is dynamic as soon as ANY voting pair
 marks it (``combine="any"``, the default). ``"all"`` intersects the dynamic masks instead
 (dynamic only when every voting pair agrees; fewer false alarms, lower recall) and
@@ -90,7 +90,7 @@ def relative_pose(pose_i: Tensor, poses_j: Tensor) -> Tensor:
 
 
 def warp_pixels(depth_i: Tensor, T_ji: Tensor, intr: Intrinsics) -> tuple[Tensor, Tensor]:
-    """Warp every pixel of keyframe i into each keyframe j (paper eq. 4).
+    """Warp every pixel of keyframe i into each keyframe j (paper eq. (5)).
 
     Args:
         depth_i: ``[H, W]`` metres, 0 = invalid.
@@ -165,7 +165,7 @@ def depth_residuals(
     sampling: Sampling = "nearest",
     search_radius: int = 0,
 ) -> tuple[Tensor, Tensor]:
-    """Depth residual of every pixel of i against each window keyframe j (paper eq. 5).
+    """Depth residual of every pixel of i against each window keyframe j (paper eq. (6)).
 
     Args:
         depth_i: ``[H, W]`` metres, 0 = invalid.
@@ -216,7 +216,7 @@ def pair_dynamic(res: Tensor, voted: Tensor, threshold: float, foreground_only: 
 
 
 def combine_window(dynamic: Tensor, voted: Tensor, combine: Combine = "any") -> tuple[Tensor, Tensor, Tensor]:
-    """Combine per-pair masks ``[N, H, W]`` over the window (paper eq. 6).
+    """Combine per-pair masks ``[N, H, W]`` over the window (paper eq. (7)).
 
     ``any``: static only where every voting pair says static (intersection of static masks).
     ``all``: dynamic only where every voting pair says dynamic (intersection of dynamic masks).
@@ -253,7 +253,7 @@ def depth_warp_mask(
     sampling: Sampling = "nearest",
     search_radius: int = 0,
 ) -> WarpResult:
-    """Depth-warp mask of keyframe i over its window (paper eqs. 4-6, without the semantic union).
+    """Depth-warp mask of keyframe i over its window (paper eqs. (5)-(7), without the semantic union).
 
     Args:
         depth_i: ``[H, W]`` metres, 0 = invalid.

@@ -5,7 +5,7 @@ keyframe k is warped into the previous ``min(masks.window, k)`` keyframes, as th
 with its window, and inherits their labels (``masks.propagate``). Keyframe 0 has no window and is not scored. For each scored keyframe three masks
 are compared with ``<seq>/dynamic_mask/<frame>.png`` (255 = sees a moving object): ``semantic``
 (the provider's prior alone), ``warp`` (the window-combined depth-warp mask alone) and ``fused``
-(eq. 6, with ``masks.dilation``). Counts are pooled over all scored frames and taken over the
+(eq. (7), with ``masks.dilation``). Counts are pooled over all scored frames and taken over the
 pixels with valid depth in the keyframe (the only pixels the SLAM loop uses):
 
     iou = TP / (TP + FP + FN),  precision = TP / (TP + FP),  recall = TP / (TP + FN),

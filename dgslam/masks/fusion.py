@@ -1,4 +1,4 @@
-"""Fusion of the depth-warp and semantic masks (paper eq. 6) and the 1/8-resolution BA weights.
+"""Fusion of the depth-warp and semantic masks (paper eq. (7)) and the 1/8-resolution BA weights.
 
 ``M_j = (window-combined depth-warp mask) UNION M_sg``, then an optional square dilation.
 All masks are ``[H, W]`` bool with True = dynamic.
@@ -33,6 +33,6 @@ def dilate_reference(mask: Tensor, radius: int) -> Tensor:
 
 
 def fuse_masks(warp: Tensor, semantic: Optional[Tensor], dilation: int = 0) -> Tensor:
-    """Paper eq. 6: ``warp | semantic``, dilated by ``dilation`` pixels. ``[H, W]`` bool each."""
+    """Paper eq. (7): ``warp | semantic``, dilated by ``dilation`` pixels. ``[H, W]`` bool each."""
     out = warp.clone() if semantic is None else (warp | semantic.to(torch.bool))
     return dilate(out, dilation)

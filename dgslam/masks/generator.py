@@ -33,7 +33,7 @@ class MaskResult:
             window keyframes when ``masks.propagate``, then grown over the depth segments it mostly
             covers when ``masks.segment_fill`` (all False without a window or with ``use_depth_warp: false``).
         semantic: the semantic prior as used (all False when absent or ``use_semantic: false``).
-        fused: ``warp | semantic``, dilated by ``masks.dilation`` (paper eq. 6).
+        fused: ``warp | semantic``, dilated by ``masks.dilation`` (paper eq. (7)).
         votes: ``[H, W]`` int, how many window keyframes could judge each pixel.
         age: ``[H, W]`` int64 label age (undilated): 0 where there is direct evidence (depth warp or
             semantic prior), a > 0 where the label was carried a keyframes past its last direct
@@ -153,7 +153,7 @@ class MotionMaskGenerator:
         return dyn | fresh, ages, res.votes
 
     def keyframe_mask(self, depth_i, pose_i, window: Sequence[tuple], semantic_i=None, key=None) -> MaskResult:
-        """Motion mask of keyframe i (paper eq. 6).
+        """Motion mask of keyframe i (paper eq. (7)).
 
         Args:
             depth_i: ``[H, W]`` metres, 0 = invalid (tensor or numpy).

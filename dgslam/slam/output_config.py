@@ -8,7 +8,7 @@ from dataclasses import dataclass
 class OutputConfig:
     dir: str = "output/run"  # output folder; scripts' --out overrides it
     save_every: int = 20  # frames between periodic writes of the trajectory so far (crash safety)
-    checkpoint_every: int = 1  # keyframes between checkpoints (RUN_DIR/checkpoint/, everything run_slam.py --resume needs to continue the run exactly; dgslam/slam/checkpoint.py); 0 = none (a Ctrl-C still writes one); removed when the run finishes
+    checkpoint_every: int = 1  # keyframes between checkpoints (RUN_DIR/checkpoint/, for --resume; removed when the run ends); 0 = none (Ctrl-C still writes one)
     mesh: bool = True  # fuse a mesh from rendered depth/colour at the keyframe poses (Open3D TSDF)
     mesh_voxel: float = 0.02  # TSDF voxel size, metres
     mesh_trunc: float = 0.08  # TSDF truncation distance, metres

@@ -1,4 +1,4 @@
-"""Fine camera tracking against the Gaussian map (paper 3.3, eq. 8-9).
+"""Fine camera tracking against the Gaussian map (paper 3.3, eq. (9)-9).
 
 Two solvers (``tracking.solver``):
 
@@ -15,7 +15,7 @@ Starting from the coarse (front-end) pose, the world-to-camera pose is refined b
 
     w_color * L1(colour) + w_depth * L1(depth, valid sensor depth only)
 
-over pixels that are static in the motion mask AND reliable (accumulated opacity > ``tau_track``, eq. 8) AND, with
+over pixels that are static in the motion mask AND reliable (accumulated opacity > ``tau_track``, eq. (9)) AND, with
 ``outlier_depth_residual > 0``, whose rendered depth at the start agrees with the sensor depth within that bound
 (pixels without sensor depth keep their colour term). The reliable mask is taken from the render at the starting
 pose and held fixed, so the losses of all iterates are comparable and the lowest-loss pose is kept.
@@ -92,7 +92,7 @@ class TrackingResult:
 
 def tracking_loss(color: Tensor, depth: Tensor, rgb: Tensor, sensor_depth: Tensor, mask: Tensor, depth_mask: Tensor,
                   w_color: float, w_depth: float) -> Tensor:
-    """Paper eq. 9 with L1: ``w_color * L1(colour over mask) + w_depth * L1(depth over depth_mask)`` (scalar)."""
+    """Paper eq. (10) with L1: ``w_color * L1(colour over mask) + w_depth * L1(depth over depth_mask)`` (scalar)."""
     return w_color * masked_l1(color, rgb, mask) + w_depth * masked_l1(depth, sensor_depth, depth_mask)
 
 
@@ -106,7 +106,7 @@ class FineTracker:
         self.device = device
 
     def _reliable(self, alpha: Tensor, rendered_depth: Tensor, depth: Tensor, static: Tensor) -> Tensor:
-        """``[h, w]`` bool: static, opaque enough (``tracking.opacity_threshold``, paper eq. 8) and, with
+        """``[h, w]`` bool: static, opaque enough (``tracking.opacity_threshold``, paper eq. (9)) and, with
         ``tracking.outlier_depth_residual`` > 0, without sensor depth or with the rendered depth within that bound of it
         (dynamic parts the mask missed, map holes: not the static map)."""
         ok = static & (alpha > self.cfg.opacity_threshold)
@@ -237,7 +237,7 @@ class FineTracker:
     def _track_gauss_newton(self, gmap: GaussianMap, rgb: Tensor, depth: Tensor, static: Tensor, coarse: Tensor,
                             frame_index: int, exposure: tuple[float, float], bias: float
                             ) -> tuple[TrackingResult, Optional[FinePixels]]:
-        """``tracking.solver: gauss_newton``: Levenberg-Marquardt on the IRLS form of eq. 9 (dgslam.tracking.gauss_newton)
+        """``tracking.solver: gauss_newton``: Levenberg-Marquardt on the IRLS form of eq. (10) (dgslam.tracking.gauss_newton)
         with the analytic render Jacobian (dgslam.tracking.jacobian); one render per iteration, a step is kept only
         when the render at the new pose has a lower cost (else the damping grows)."""
         cfg = self.cfg

@@ -2,7 +2,7 @@
 
 Unknowns: the left twist ``xi [6]`` of the world-to-camera pose and, with exposure compensation, the frame's affine
 brightness ``(a, b)``: the map's colour ``C`` is seen as ``exp(a) C + b`` (MonoGS / Photo-SLAM style, one gain and
-bias per frame, all channels). The cost is paper eq. 9's weighted L1,
+bias per frame, all channels). The cost is paper eq. (10)'s weighted L1,
 
     w_color * mean_{colour pixels, 3 channels} |exp(a) C + b - I|  +  w_depth * mean_{depth pixels} |D - D_sensor|,
 

@@ -1,4 +1,4 @@
-"""Semantic priors M_sg (paper eq. 6), chosen by ``masks.semantic.provider``.
+"""Semantic priors M_sg (paper eq. (7)), chosen by ``masks.semantic.provider``.
 
 ``make_semantic_provider(cfg, sequence_dir)`` builds one of:
 

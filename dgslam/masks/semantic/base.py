@@ -7,7 +7,7 @@ import numpy as np
 
 
 class SemanticProvider:
-    """Gives ``M_sg`` (paper eq. 6) for a colour frame.
+    """Gives ``M_sg`` (paper eq. (7)) for a colour frame.
 
     ``mask(name, rgb, shape)`` returns ``[H, W]`` bool (True = dynamic) or ``None`` when the
     provider gives no prior. ``name`` is the colour file's stem (``Frame.name``); ``rgb`` is the
