@@ -65,3 +65,39 @@ def test_wrong_resolution_is_refused():
     m = Mapper(MappingConfig(iters=0), RenderConfig(), INTR.scaled(20, 15), torch.device("cpu"))
     with pytest.raises(ValueError, match="map resolution"):
         m.map_keyframe(_keyframe())
+
+
+def _shifted(k: int, dx: float) -> MapKeyframe:
+    kf = _keyframe()
+    pose = torch.eye(4, dtype=torch.float64)
+    pose[0, 3] = dx
+    return MapKeyframe(k, kf.rgb.roll(k, 1), kf.depth, kf.static, pose, exposure=(0.01 * k, 0.0))
+
+
+def test_state_dict_round_trip_continues_exactly(tmp_path):
+    """A checkpoint of the mapper (map, Adam moments, keyframes, exposures) through the blob store continues as if
+    never stopped: the next keyframe gives bit-identical parameters and optimiser state."""
+    from dgslam.slam import checkpoint as ck
+
+    cfg = MappingConfig(iters=4, first_iters=6, min_iters=2)
+    a = Mapper(cfg, RenderConfig(), INTR, torch.device("cpu"))
+    a.map_keyframe(_shifted(0, 0.0))
+    a.map_keyframe(_shifted(1, 0.02))
+    store = ck.BlobStore(tmp_path / "blobs")
+    token = store.begin()
+    data, _ = ck.dumps(a.state_dict(), store, token)
+    store.end(token)
+    b = Mapper(cfg, RenderConfig(), INTR, torch.device("cpu"))
+    b.load_state_dict(ck.loads(data, store))
+    for m in (a, b):
+        m.map_keyframe(_shifted(2, 0.04))
+    for (na, pa), (nb, pb) in zip(a.gmap.named_parameters(), b.gmap.named_parameters()):
+        assert na == nb and torch.equal(pa, pb)
+    sa, sb = a.gmap.optimizer.state_dict(), b.gmap.optimizer.state_dict()
+    assert sa["param_groups"] == sb["param_groups"] and len(sa["state"]) == 6  # every group has Adam moments
+    for i in sa["state"]:
+        for key in sa["state"][i]:
+            assert torch.equal(sa["state"][i][key], sb["state"][i][key])
+    assert a.order == b.order and a.exposure(2) == b.exposure(2) and torch.equal(a.birth, b.birth)
+    with pytest.raises(ValueError, match="version 0"):
+        b.load_state_dict({**a.state_dict(), "version": 0})
