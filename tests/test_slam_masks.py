@@ -37,9 +37,9 @@ def test_first_keyframe_gets_its_mask_from_the_next_one():
     box_b = render(pose(), [BOX_B]) > 0
     off, on = _run(False), _run(True)
     # keyframe 1 is judged against keyframe 0 either way: the box where it is now
-    assert torch.equal(on.dynamic_masks[1], box_b) and torch.equal(off.dynamic_masks[1], box_b)
+    assert torch.equal(on.dynamic_mask(1), box_b) and torch.equal(off.dynamic_mask(1), box_b)
     # keyframe 0 had no window when it was made; re-judged against keyframe 1 it finds the box where it was
-    assert not off.dynamic_masks[0].any()
-    assert torch.equal(on.dynamic_masks[0], box_a)
+    assert not off.dynamic_mask(0).any()
+    assert torch.equal(on.dynamic_mask(0), box_a)
     # the mapper's copy of keyframe 0 follows
-    assert torch.equal(on.mapper.keyframes[0].static, ~box_a)
+    assert torch.equal(on.map_view().mapper.keyframes[0].static, ~box_a)
