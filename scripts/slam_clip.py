@@ -50,12 +50,13 @@ def main(argv=None) -> int:
     for frame in seq:
         slam.step(frame)
     res = slam.finish()
-    ts = np.asarray(slam.timestamps)
+    ts = np.asarray(res.timestamps)
     gt = Trajectory(ts, seq.ground_truth.poses)
     line = f"final all-frames ATE {ate(gt, Trajectory(ts, res.poses)).stats['rmse'] * 100:.2f} cm"
-    kfs = [k for k in slam.keyframes if k.tracking is not None]
+    row = dict(zip(slam.keyframe_order(), res.keyframe_indices))  # keyframe index -> its row in the trajectory
+    kfs = [k for k in res.keyframes if k.tracking is not None]
     if len(kfs) >= 3:
-        idx = [slam.position[k.frame_index] for k in kfs]
+        idx = [row[k.frame_index] for k in kfs]
         g = Trajectory(ts[idx], seq.ground_truth.poses[idx])
         c = ate(g, Trajectory(ts[idx], np.stack([k.coarse_pose.numpy() for k in kfs]))).stats["rmse"] * 100
         f = ate(g, Trajectory(ts[idx], np.stack([k.tracking.pose_c2w.numpy() for k in kfs]))).stats["rmse"] * 100
