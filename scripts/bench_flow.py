@@ -2,7 +2,7 @@
 """Correspondence accuracy of the front end's flow operators on a real RGB-D sequence.
 
 Ground truth: each 1/8-grid cell's centre back-projected with its block's sensor depth and moved
-by the ground-truth relative pose (dgslam.frontend.flow_eval). Variants of the classical operator
+by the ground-truth relative pose (dgslam.eval.flow). Variants of the classical operator
 (and the DROID network with --weights) run side by side on the same frame pairs; the table gives
 end-point errors in working-resolution pixels, coverage (weight > 0.5) and time per pair, with the
 ratio of each variant's median EPE to the first row's. A synthetic folder (with ``dynamic_mask/``) can be given
@@ -29,7 +29,7 @@ from tqdm import tqdm  # noqa: E402
 from dgslam.config import from_dict  # noqa: E402
 from dgslam.data.tum import TUMSequence  # noqa: E402
 from dgslam.frontend.config import FrontendConfig  # noqa: E402
-from dgslam.frontend.flow_eval import evaluate_pairs, spread_pairs  # noqa: E402
+from dgslam.eval.flow import evaluate_pairs, spread_pairs  # noqa: E402
 from dgslam.frontend.update import make_update_operator  # noqa: E402
 from dgslam.utils.cli import resolve_device  # noqa: E402
 from dgslam.utils.io import write_json_atomic  # noqa: E402

@@ -37,7 +37,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from dgslam.slam.bench import ROOT, TUM_OVERRIDES, fmt, run_one  # noqa: E402
+from dgslam.sweep.jobs import ROOT, TUM_OVERRIDES, fmt, run_one  # noqa: E402
 from dgslam.utils.io import write_json_atomic  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "data"

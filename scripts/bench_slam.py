@@ -23,7 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from dgslam.slam.bench import VARIANTS, bench_task, split_sets, synthetic_job, table, tum_job  # noqa: E402
+from dgslam.sweep.jobs import VARIANTS, bench_task, split_sets, synthetic_job, table, tum_job  # noqa: E402
 from dgslam.sweep.runner import run_tasks  # noqa: E402
 from dgslam.utils.io import write_json_atomic  # noqa: E402
 

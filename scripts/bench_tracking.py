@@ -22,7 +22,7 @@ import dgslam  # noqa: E402,F401  (first: it sets OMP_WAIT_POLICY before torch's
 import torch  # noqa: E402
 
 from dgslam.config import apply_overrides, from_dict  # noqa: E402
-from dgslam.frontend.benchmark import format_rows, load, run_frontend, run_open3d, tum_camera  # noqa: E402
+from dgslam.eval.frontend_bench import format_rows, load, run_frontend, run_open3d, tum_camera  # noqa: E402
 from dgslam.frontend.config import FrontendConfig  # noqa: E402
 from dgslam.utils.cli import resolve_device  # noqa: E402
 from dgslam.utils.io import write_json_atomic  # noqa: E402

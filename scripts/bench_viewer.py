@@ -20,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from dgslam.slam.bench import bench_task, fmt, split_sets, synthetic_job  # noqa: E402
+from dgslam.sweep.jobs import bench_task, fmt, split_sets, synthetic_job  # noqa: E402
 from dgslam.sweep.runner import run_task  # noqa: E402
 from dgslam.utils.io import write_json_atomic  # noqa: E402
 

@@ -24,7 +24,7 @@ from dgslam.data.cameras import camera_from_name  # noqa: E402
 from dgslam.data.loader import load_sequence  # noqa: E402
 from dgslam.eval.ate import ate  # noqa: E402
 from dgslam.eval.trajectory import Trajectory  # noqa: E402
-from dgslam.slam.bench import ROOT, TUM_OVERRIDES  # noqa: E402
+from dgslam.sweep.jobs import ROOT, TUM_OVERRIDES  # noqa: E402
 from dgslam.slam.config import load_slam_config  # noqa: E402
 from dgslam.slam.pipeline import DGSLAM  # noqa: E402
 

@@ -22,7 +22,7 @@ import torch  # noqa: E402
 from dgslam.config import ConfigError, load_typed  # noqa: E402
 from dgslam.eval.ate import ate  # noqa: E402
 from dgslam.eval.trajectory import Trajectory  # noqa: E402
-from dgslam.frontend.benchmark import load, track_sequence, tum_camera  # noqa: E402
+from dgslam.eval.frontend_bench import load, track_sequence, tum_camera  # noqa: E402
 from dgslam.frontend.config import FrontendConfig  # noqa: E402
 
 

@@ -327,7 +327,7 @@ def test_stale_pair_is_recomputed_from_better_induced_coords():
 
 
 def test_flow_eval_ground_truth_matches_the_plane_homography():
-    from dgslam.frontend.flow_eval import cell_ground_truth, patch_residual
+    from dgslam.eval.flow import cell_ground_truth, patch_residual
     from dgslam.geometry.camera import Intrinsics
 
     R, t = MOTION
@@ -366,7 +366,7 @@ def test_bad_start_falls_back_to_zero_motion():
 
 
 def test_spread_pairs_spreads_starts_and_drops_pairs_without_ground_truth():
-    from dgslam.frontend.flow_eval import spread_pairs
+    from dgslam.eval.flow import spread_pairs
 
     valid = np.ones(20, bool)
     assert spread_pairs(20, [1, 3], 4, valid) == [(0, 1), (6, 7), (12, 13), (18, 19), (0, 3), (5, 8), (11, 14), (16, 19)]

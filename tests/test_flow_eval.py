@@ -1,4 +1,4 @@
-"""The correspondence benchmark's scoring (dgslam/frontend/flow_eval.py) against hand-made operators: an operator that
+"""The correspondence benchmark's scoring (dgslam/eval/flow.py) against hand-made operators: an operator that
 returns the ground truth scores EPE 0 on static cells; cells the ground-truth dynamic mask touches are left out of the
 EPE and scored by the weight given to them; a recurrent operator's later steps start from its earlier targets."""
 from __future__ import annotations
@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from dgslam.data.frame import Frame
-from dgslam.frontend.flow_eval import cell_ground_truth, evaluate_pairs
+from dgslam.eval.flow import cell_ground_truth, evaluate_pairs
 from dgslam.frontend.update import FlowRevision
 from dgslam.geometry.camera import Intrinsics
 

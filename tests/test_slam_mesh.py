@@ -7,7 +7,7 @@ from dgslam.gaussians.map import GaussianMap
 from dgslam.geometry.camera import Intrinsics
 from dgslam.render import render_from_config
 from dgslam.render.config import RenderConfig
-from dgslam.slam.mesh import depth_spread, rendered_views
+from dgslam.eval.mesh import depth_spread, rendered_views
 
 
 def _mapper(points, scale):

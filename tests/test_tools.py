@@ -222,7 +222,7 @@ def test_sweep_on_local_ray_matches_separate_runs_and_resumes(seq_dir, tmp_path)
 
 def test_sweep_file_mistakes_name_the_key(tmp_path):
     from dgslam.config import ConfigError
-    from dgslam.sweep import parse_sweep
+    from dgslam.sweep.spec import parse_sweep
 
     base = {"reference": "full", "sequences": [{"preset": "walking_xyz", "seed": 0}], "variants": {"full": []}}
     assert len(parse_sweep(base).tasks(tmp_path)) == 1
@@ -234,7 +234,7 @@ def test_sweep_file_mistakes_name_the_key(tmp_path):
         with pytest.raises(ConfigError, match=needle.replace("[", r"\[").replace("]", r"\]")):
             parse_sweep(bad)
     # a TUM folder that is not there is no mistake in the file: the sweep runs the others and reports it missing
-    from dgslam.sweep import missing_sequence
+    from dgslam.sweep.spec import missing_sequence
 
     gone = parse_sweep({**base, "sequences": [{"tum": str(tmp_path / "none"), "camera": "fr1"}, *base["sequences"]]})
     why = [missing_sequence(t) for t in gone.tasks(tmp_path)]

@@ -20,7 +20,8 @@ import sys
 from pathlib import Path
 
 from dgslam.config import ConfigError
-from dgslam.sweep import load_sweep, mean_table, missing_sequence, published_table, results_table, run_tasks
+from dgslam.sweep import run_tasks
+from dgslam.sweep.spec import load_sweep, mean_table, missing_sequence, published_table, results_table
 from dgslam.utils.io import write_json_atomic, write_text_atomic
 
 

@@ -12,8 +12,8 @@ read by :class:`~dgslam.data.tum.TUMSequence` and measured by the one code path 
   (``BORDER_REFLECT_101``). Units: grey levels squared. Lower = blurrier.
 - ``flow_cover``, ``flow_patch_residual``: the ``cover`` and ``ph.flow`` columns of
   ``scripts/bench_flow.py`` for its ``classical (default)`` variant (``FrontendConfig()``, no
-  weights), ``init="zero"``, gap 1: :func:`dgslam.frontend.flow_eval.evaluate_pairs` on ``pairs``
-  pairs (i, i + 1) spread over the frames by :func:`~dgslam.frontend.flow_eval.spread_pairs` (pairs
+  weights), ``init="zero"``, gap 1: :func:`dgslam.eval.flow.evaluate_pairs` on ``pairs``
+  pairs (i, i + 1) spread over the frames by :func:`~dgslam.eval.flow.spread_pairs` (pairs
   without ground truth on both frames dropped), frames undistorted (fr1/fr2) and resized to
   ``resize``, ground truth slerp-interpolated to the colour timestamps. ``cover`` = fraction of the
   cells with a ground-truth correspondence that the operator trusts (weight > 0.5 on both axes);
@@ -60,13 +60,13 @@ from dgslam.data.sequence import DatasetWarning, Sequence
 from dgslam.data.tum import MANIFEST, TUMSequence
 from dgslam.eval.rpe import rotation_angle_deg
 from dgslam.frontend.config import FrontendConfig
-from dgslam.frontend.flow_eval import FlowAccuracy, evaluate_pairs, spread_pairs
+from dgslam.eval.flow import FlowAccuracy, evaluate_pairs, spread_pairs
 from dgslam.frontend.update import make_update_operator
 
 Kind = Literal["real", "synthetic"]
 Progress = Callable[[int, int], None]  # (done, total), called after each step
 
-GREY_WEIGHTS = (0.299, 0.587, 0.114)  # BT.601 luma, the weights of flow_eval's patch residual
+GREY_WEIGHTS = (0.299, 0.587, 0.114)  # BT.601 luma, the weights of dgslam.eval.flow's patch residual
 LAPLACIAN_KSIZE = 1  # cv2's 4-neighbour Laplacian
 MIN_STEP_VALUES = 3  # distinct depths a band needs before its smallest step means anything
 

@@ -3,16 +3,9 @@
 Backends behind the one call (config key ``render.backend``): ``torch`` (reference), ``cpu`` (C++ kernel),
 ``gsplat`` (CUDA), ``auto``. See :mod:`dgslam.render.render` for the pose-gradient convention.
 """
+from dgslam.render.output import RenderOutput, expected_depth
 from dgslam.render.projection import Projection, project_gaussians
-from dgslam.render.render import (
-    BACKENDS,
-    RenderOutput,
-    expected_depth,
-    render,
-    render_from_config,
-    render_tensors,
-    resolve_backend,
-)
+from dgslam.render.render import BACKENDS, render, render_from_config, render_tensors, resolve_backend
 
 __all__ = [
     "render",

@@ -33,6 +33,7 @@ import functools
 import torch
 
 from dgslam.geometry.camera import Intrinsics
+from dgslam.render.output import RenderOutput, expected_depth
 
 Tensor = torch.Tensor
 
@@ -87,9 +88,7 @@ def gsplat_inputs(
 
 def from_gsplat(out_colors: Tensor, out_alphas: Tensor, meta: dict, background: Tensor, n: int):
     """``gsplat.rasterization``'s outputs (``[1, H, W, 4]`` RGB + expected depth, ``[1, H, W, 1]``) -> our
-    :class:`dgslam.render.render.RenderOutput` (background composited, expected depth by our rule)."""
-    from dgslam.render.render import RenderOutput, expected_depth
-
+    :class:`dgslam.render.output.RenderOutput` (background composited, expected depth by our rule)."""
     rgb = out_colors[0, ..., :3].permute(2, 0, 1)  # [3, H, W]
     alpha = out_alphas[0, ..., 0]
     ed = out_colors[0, ..., 3]

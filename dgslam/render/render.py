@@ -13,51 +13,20 @@ optimisation use the project's left perturbation (``dgslam.geometry.se3``)::
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 
 from dgslam.gaussians.sh import sh_to_color
 from dgslam.geometry.camera import Intrinsics
 from dgslam.render.config import RenderConfig
+from dgslam.render.cpu_kernel import cpu_kernel_available
+from dgslam.render.gsplat_backend import gsplat_available, render_gsplat
+from dgslam.render.output import RenderOutput, expected_depth
 from dgslam.render.projection import camera_center, project_gaussians
+from dgslam.render.rasterize import rasterize
 
 Tensor = torch.Tensor
 
 BACKENDS = ("auto", "torch", "cpu", "gsplat")
-DEPTH_WEIGHT_MIN = 1e-6  # expected depth is 0 where the accumulated opacity is at or below this
-
-
-@dataclass
-class RenderOutput:
-    """What :func:`render` returns (H x W = the camera's image size, N = number of Gaussians).
-
-    color:   ``[3, H, W]`` RGB, background composited behind the map.
-    depth:   ``[H, W]`` expected depth (opacity-weighted mean camera z, metres), 0 where ``alpha <= 1e-6``.
-    alpha:   ``[H, W]`` accumulated opacity ``1 - T_final``.
-    radii:   ``[N]`` int32 pixel radius of each Gaussian's footprint, 0 = culled / not on screen.
-    visible: ``[N]`` bool, ``radii > 0``.
-    means2d: ``[N, 2]`` projected centres (pixels; ``[1, N, 2]`` from gsplat); when it requires grad its ``.grad``
-             is retained after ``backward()``: read it with :meth:`means2d_grad` (screen-space gradient for
-             densification).
-    depth_sum: ``[H, W]`` un-normalised ``sum z alpha_i T_i`` (metres).
-    backend: the backend that actually rendered (``torch``, ``cpu`` or ``gsplat``).
-    """
-
-    color: Tensor
-    depth: Tensor
-    alpha: Tensor
-    radii: Tensor
-    visible: Tensor
-    means2d: Tensor | None
-    depth_sum: Tensor
-    backend: str
-
-    def means2d_grad(self) -> Tensor | None:
-        """``[N, 2]`` gradient of the loss w.r.t. the projected centres after ``backward()`` (None before)."""
-        if self.means2d is None or self.means2d.grad is None:
-            return None
-        return self.means2d.grad.reshape(-1, 2)
 
 
 def resolve_backend(backend: str, device: torch.device) -> str:
@@ -70,8 +39,6 @@ def resolve_backend(backend: str, device: torch.device) -> str:
         raise ValueError(f"render backend {backend!r} unknown; expected one of {BACKENDS} (config key render.backend)")
     device = torch.device(device)
     if backend == "gsplat":
-        from dgslam.render.gsplat_backend import gsplat_available
-
         if device.type != "cuda" or not gsplat_available():
             raise RuntimeError(
                 f"render backend 'gsplat' needs CUDA tensors and the gsplat package (pip install '.[cuda]'); "
@@ -81,8 +48,6 @@ def resolve_backend(backend: str, device: torch.device) -> str:
     if backend != "auto":
         return backend
     if device.type == "cuda":
-        from dgslam.render.gsplat_backend import gsplat_available
-
         if gsplat_available():
             return "gsplat"
         return "torch"
@@ -92,10 +57,6 @@ def resolve_backend(backend: str, device: torch.device) -> str:
 
 
 def _cpu_kernel_available() -> bool:
-    try:
-        from dgslam.render.cpu_kernel import cpu_kernel_available
-    except ImportError:
-        return False
     return bool(cpu_kernel_available())
 
 
@@ -154,13 +115,9 @@ def render_tensors(
         return RenderOutput(color, zero, zero.clone(), radii, radii > 0, means[:, :2], zero.clone(), used)
 
     if used == "gsplat":
-        from dgslam.render.gsplat_backend import render_gsplat
-
         return render_gsplat(
             means, quats, scales, opacities, sh, camera, world_to_camera, background, near, sh_degree, colors
         )
-
-    from dgslam.render.rasterize import rasterize
 
     proj = project_gaussians(means, quats, scales, opacities, world_to_camera, camera, near)
     if colors is None:
@@ -203,13 +160,6 @@ def _visible_sh_colors(means: Tensor, sh: Tensor, visible: Tensor, world_to_came
     if idx is None:
         return col
     return torch.zeros(means.shape[0], 3, dtype=col.dtype, device=col.device).index_copy(0, idx, col)
-
-
-def expected_depth(depth_sum: Tensor, alpha: Tensor) -> Tensor:
-    """``depth_sum / alpha`` where ``alpha > 1e-6``, else 0 (differentiable, no NaN gradients)."""
-    ok = alpha > DEPTH_WEIGHT_MIN
-    safe = torch.where(ok, alpha, torch.ones_like(alpha))
-    return torch.where(ok, depth_sum / safe, torch.zeros_like(depth_sum))
 
 
 def render(

@@ -182,7 +182,7 @@ class RunWriter:
                               evenly_spread(kf_ids, cfg.output.preview_images))
         mesh_info = {}
         if cfg.output.mesh and len(mapper):
-            from dgslam.slam.mesh import fuse_tsdf, rendered_views, write_mesh_atomic
+            from dgslam.eval.mesh import fuse_tsdf, rendered_views, write_mesh_atomic
 
             t0 = time.perf_counter()
             mesh = fuse_tsdf(rendered_views(mapper, kf_ids, cfg.output.mesh_min_opacity, cfg.output.mesh_max_depth_std), mapper.intr,

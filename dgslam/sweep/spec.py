@@ -30,9 +30,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import yaml
 
 from dgslam.config import ConfigError
+from dgslam.data.loader import sequence_path
+from dgslam.slam.run import load_run_config
+from dgslam.sweep.jobs import TUM_OVERRIDES, fmt, synthetic_job, tum_job
 from dgslam.sweep.runner import ROOT, Task
 
 KEYS = {"base", "reference", "frames", "set", "resources", "timeout_s", "sequences", "variants", "published_note"}
@@ -84,8 +88,6 @@ def _err(path, msg: str) -> ConfigError:
 
 def parse_sweep(data: dict, path: Optional[Path] = None) -> Sweep:
     """A sweep from its YAML mapping (``path``: the file, for messages and relative paths)."""
-    from dgslam.slam.bench import TUM_OVERRIDES, synthetic_job, tum_job
-
     here = path.parent if path is not None else None
     if not isinstance(data, dict):
         raise _err(path, "a sweep file is a mapping with sequences: and variants:")
@@ -196,8 +198,6 @@ def load_sweep(path: str | Path) -> Sweep:
 def results_table(rows: list[dict], reference: str) -> str:
     """Markdown: one row per run with its ATE as a ratio to the ``reference`` variant's on the same sequence; a
     failed run shows its status and the last line of its error."""
-    from dgslam.slam.bench import fmt
-
     ref = {r["sequence"]: r.get("ate_rmse_m") for r in rows if r["variant"] == reference}
     lines = [f"| variant | sequence | status | frames | ATE RMSE (cm) | ATE / {reference} | PSNR (dB) | frames/s | "
              "frames lost | error |", "|" + "---|" * 10]
@@ -214,10 +214,6 @@ def results_table(rows: list[dict], reference: str) -> str:
 
 def mean_table(rows: list[dict], reference: str) -> str:
     """Markdown: per variant, the mean ATE over the sequences where every variant finished, and its ratio."""
-    import numpy as np
-
-    from dgslam.slam.bench import fmt
-
     variants = list(dict.fromkeys(r["variant"] for r in rows))
     seqs = list(dict.fromkeys(r["sequence"] for r in rows))
     ate = {(r["variant"], r["sequence"]): r.get("ate_rmse_m") for r in rows if r.get("status") == "done"}
@@ -233,9 +229,6 @@ def mean_table(rows: list[dict], reference: str) -> str:
 def missing_sequence(task: Task) -> Optional[str]:
     """Why ``task``'s sequence cannot run here (its folder is not under ``data.root``), or None. Synthetic
     sequences are generated, never missing."""
-    from dgslam.data.loader import sequence_path
-    from dgslam.slam.run import load_run_config
-
     cfg = load_run_config(task.config, task.overrides, task.ablations)
     if cfg.data.dataset == "synthetic":
         return None
@@ -246,8 +239,6 @@ def missing_sequence(task: Task) -> Optional[str]:
 def published_table(rows: list[dict], sweep: Sweep) -> str:
     """Markdown: per sequence, this run's ATE (the reference variant; SE(3)-aligned, and Sim(3) beside it) next to
     the figures others published for it (the sweep's ``published:``); '' when the sweep has none."""
-    from dgslam.slam.bench import fmt
-
     methods = list(dict.fromkeys(m for s in sweep.sequences for m in s.published))
     if not methods:
         return ""

@@ -8,7 +8,7 @@ objects (frame i's ``dynamic`` mask) move by more than the camera: the induced f
 *not* valid flow targets; they are where the confidence should be zero (``dgslam/train/losses.py``).
 
 :func:`induced_flow` works on full-resolution pixels; :func:`grid_flow` on the 1/8 grid the update operator works on
-(cell ``k`` of row ``r`` is full-resolution pixel ``(8k + 3.5, 8r + 3.5)``, as ``dgslam/frontend/flow_eval.py``).
+(cell ``k`` of row ``r`` is full-resolution pixel ``(8k + 3.5, 8r + 3.5)``, as ``dgslam/eval/flow.py``).
 """
 from __future__ import annotations
 

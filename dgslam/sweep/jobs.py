@@ -13,6 +13,8 @@ from pathlib import Path
 from typing import Optional
 
 from dgslam.config import parse_override
+from dgslam.data.cameras import camera_from_name
+from dgslam.sweep.runner import Task, finished_row, run_task
 
 VARIANTS: dict[str, list[str]] = {
     "full": [],
@@ -52,8 +54,6 @@ def synthetic_job(preset: str, frames: int, slam_sets: list[str], gen_sets: list
 
 
 def tum_job(path: str, camera: Optional[str], frames: int, slam_sets: list[str]) -> tuple[str, Path, list[str]]:
-    from dgslam.data.cameras import camera_from_name
-
     p = Path(path).resolve()
     if not p.is_dir():
         raise FileNotFoundError(f"--tum {path}: not a folder")
@@ -74,8 +74,6 @@ def bench_task(variant: str, sequence: str, config: Path, overrides: list[str], 
                threads: Optional[int] = None):
     """The :class:`dgslam.sweep.Task` of one benchmark run: ``variant``'s overrides on top of the sequence's, run
     folder ``out_dir/<variant>/<sequence>``."""
-    from dgslam.sweep.runner import Task
-
     return Task(sequence=sequence, variant=variant, config=str(config), overrides=[*overrides, *VARIANTS[variant]],
                 out=str(Path(out_dir) / variant / sequence.replace("/", "_")), timeout_s=timeout, threads=threads)
 
@@ -88,8 +86,6 @@ def run_one(variant: str, sequence: str, config: Path, overrides: list[str], out
     ``threads``: OMP/MKL threads of the run (its environment; None = inherited). ``reuse``: take the row of a
     finished run of the same task in its folder where there is one (scores computed from run folders only).
     """
-    from dgslam.sweep.runner import finished_row, run_task
-
     task = bench_task(variant, sequence, config, overrides, out_dir, timeout, threads)
     return (finished_row(task) if reuse else None) or run_task(task)
 
