@@ -5,7 +5,7 @@ never stopped (``traj_est.txt``, ``map.ply`` and ``traj_keyframes.txt`` byte for
 Each trial kills the run ``--kills`` times. Each kill is drawn at random: from outside (``SIGKILL`` after a random
 time, anywhere in the run: loading, tracking, mapping, a commit), or from inside ``checkpoint.write`` (``state.pkl``
 half written, or after its rename before the old blobs are collected) at a random commit; a random half of the
-resumed processes run in the sequential order. Then one resume runs to the end. dgslam/eval/resume_check.py does
+resumed processes run in the sequential order. Then one resume runs to the end. dgslam/cli/resume_check.py does
 the driving.
 
 Usage:
@@ -23,7 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from dgslam.eval import resume_check as rc  # noqa: E402
+from dgslam.cli import resume_check as rc  # noqa: E402
 from dgslam.utils.io import write_json_atomic  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -32,7 +32,8 @@ from dgslam.masks.evaluate import MASK_KINDS, MaskCounts, evaluate_sequence, mas
 from dgslam.masks.semantic import make_semantic_provider, read_mask_file  # noqa: E402
 from dgslam.slam.config import load_slam_config  # noqa: E402
 from dgslam.utils.cli import resolve_device  # noqa: E402
-from dgslam.utils.io import write_image_atomic, write_json_atomic  # noqa: E402
+from dgslam.utils.image_io import write_image_atomic  # noqa: E402
+from dgslam.utils.io import write_json_atomic  # noqa: E402
 
 
 def frontend_poses(seq, cfg, device, cache_dir: Path | None = None) -> tuple[np.ndarray, float]:

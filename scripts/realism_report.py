@@ -86,7 +86,7 @@ def main() -> int:
         write_json_atomic(args.json, json_safe(rows))
         print(f"\nwrote {args.json}")
     if args.sheet:
-        from dgslam.utils.io import write_image_atomic
+        from dgslam.utils.image_io import write_image_atomic
 
         sheet = np.concatenate([realism.sheet_row(p, kind, args.frames) for p, kind in folders], 0)
         write_image_atomic(args.sheet, sheet)

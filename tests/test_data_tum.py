@@ -11,6 +11,7 @@ from dgslam.data import (
     DatasetError, DatasetWarning, GroundTruth, TUMSequence, TUM_CAMERAS, camera_from_name, load_sequence,
     parse_camera_arg,
 )  # fmt: skip
+from dgslam.data import loader
 from dgslam.data.association import associate
 from dgslam.data.config import DataConfig
 from dgslam.geometry.camera import Intrinsics
@@ -262,9 +263,6 @@ def test_unusable_ground_truth_file_does_not_stop_loading(tmp_path):
 
 
 def test_load_sequence_config_and_synthetic_hook(tmp_path, monkeypatch):
-    import sys
-    import types
-
     write_tum(tmp_path / "root" / "seqA")
     seq = load_sequence(DataConfig(dataset="tum", root=str(tmp_path / "root"), sequence="seqA", stride=2, resize=[16, 12]))
     assert len(seq) == 3 and seq.intrinsics == SMALL.scaled(16, 12) and seq[0].rgb.shape == (12, 16, 3)
@@ -276,7 +274,7 @@ def test_load_sequence_config_and_synthetic_hook(tmp_path, monkeypatch):
         calls.update(preset=preset, seed=seed, num_frames=num_frames, cache_dir=cache_dir, overrides=list(overrides))
         return write_tum(tmp_path / "gen")
 
-    monkeypatch.setitem(sys.modules, "dgslam.data.synthetic", types.SimpleNamespace(ensure_sequence=fake_ensure))
+    monkeypatch.setattr(loader, "ensure_sequence", fake_ensure)
     cfg = DataConfig(dataset="synthetic", synthetic_seed=7, synthetic_frames=6, cache_dir=str(tmp_path / "c"),
                      synthetic_overrides=["scene.people=2"])  # fmt: skip
     seq = load_sequence(cfg)

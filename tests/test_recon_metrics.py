@@ -8,7 +8,7 @@ import trimesh
 
 from dgslam.eval.recon import recon_metrics, recon_metrics_points, sample_mesh_surface
 from dgslam.eval.render_metrics import psnr_ssim, render_metrics
-from dgslam.utils.io import write_image_atomic
+from dgslam.utils.image_io import write_image_atomic
 
 
 def _plane(z: float) -> trimesh.Trimesh:

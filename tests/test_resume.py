@@ -1,6 +1,6 @@
 """Kill -9 and --resume, over and over, on real frames: the run ends with the files of a run never stopped.
 
-The chain (each step a ``scripts/run_slam.py`` process, dgslam/eval/resume_check.py):
+The chain (each step a ``scripts/run_slam.py`` process, dgslam/cli/resume_check.py):
 
 1. a first run; while it runs, a ``--resume`` on the same folder (what ``run() { python ...; }; run & kill -9 $!``
    leaves: the shell killed, its Python child still writing) is refused with exit 2 and one line naming the holder,
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import pytest
 
-from dgslam.eval import resume_check as rc
+from dgslam.cli import resume_check as rc
 from dgslam.slam import runlock
 
 import tiny_runs

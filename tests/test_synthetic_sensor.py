@@ -21,7 +21,8 @@ from dgslam.data.synthetic import generate_sequence, load_preset
 from dgslam.data.synthetic.config import SensorConfig
 from dgslam.data.synthetic.depth_kinect import disparity_quantize, disparity_step, measure_depth_realistic, projector_shadow
 from dgslam.data.synthetic.exposure import auto_exposure, measure_color_realistic, vignette
-from dgslam.data.synthetic.generate import build_world, depth_view, frame_images, realistic_keys
+from dgslam.data.synthetic.generate import build_world, depth_view, frame_images
+from dgslam.data.synthetic.preset import realistic_keys
 from dgslam.data.synthetic.mesh import concat, quad
 from dgslam.data.synthetic.render import Renderer, RenderOutput
 from dgslam.data.synthetic.scene import StaticScene
@@ -170,7 +171,7 @@ def test_manifest_records_profile_and_values_used(realistic_seq):
     assert set(realistic_keys()) <= set(used) and "color_noise" not in used
     assert len(m["sensor"]["subframes_per_frame"]) == 6 and len(m["sensor"]["gain_per_frame"]) == 6
     ideal = load_preset("crowd", SMALL + ["sensor.profile=ideal"])
-    from dgslam.data.synthetic.generate import sensor_values_used
+    from dgslam.data.synthetic.preset import sensor_values_used
 
     assert not set(realistic_keys()) & set(sensor_values_used(ideal.sensor))
     assert {"exposure_ms", "readout_ms", "depth_offset_ms", "gamma", "disparity_subpixel"} <= realistic_keys()

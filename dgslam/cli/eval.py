@@ -26,6 +26,8 @@ from dgslam.data.errors import DatasetError
 from dgslam.eval.ate import ate
 from dgslam.eval.config import EvalConfig
 from dgslam.eval.plots import plot_ate, plot_rpe
+from dgslam.eval.recon import first_pose_alignment, recon_metrics
+from dgslam.eval.render_metrics import render_metrics
 from dgslam.eval.rpe import rpe
 from dgslam.eval.trajectory import read_trajectory
 from dgslam.utils.io import write_json_atomic
@@ -90,8 +92,6 @@ def cmd_rpe(args) -> int:
 
 
 def cmd_recon(args) -> int:
-    from dgslam.eval.recon import first_pose_alignment, recon_metrics
-
     T = None
     if (args.traj is None) != (args.gt_traj is None):
         raise ValueError("--traj and --gt-traj go together (the first poses place the mesh in the GT frame)")
@@ -109,8 +109,6 @@ def cmd_recon(args) -> int:
 
 
 def cmd_render(args) -> int:
-    from dgslam.eval.render_metrics import render_metrics
-
     m = render_metrics(args.run_dir)
     print(m.table())
     if args.json:

@@ -16,13 +16,12 @@ import shlex
 import sys
 
 from dgslam.config import ConfigError, load_typed
+from dgslam.train.config import TrainConfig
+from dgslam.train.loop import TrainError, train
 from dgslam.utils.cli import add_override_argument
 
 
 def main(argv=None) -> int:
-    from dgslam.train.config import TrainConfig
-    from dgslam.train.loop import TrainError, train
-
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = argparse.ArgumentParser(prog="train_update.py", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -20,7 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dgslam.viz.viewer import ViewerPortBusy
+from dgslam.eval import read_trajectory
+from dgslam.gaussians.map import GaussianMap
+from dgslam.viz.viewer import MapViewer, ViewerPortBusy, snapshot_map
 
 
 class RunView:
@@ -29,9 +31,6 @@ class RunView:
     def __init__(self, run_dir: str | Path, port: int = 8080, host: str = "127.0.0.1", max_splats: int = 300_000):
         import imageio.v3 as iio
 
-        from dgslam.eval import read_trajectory
-        from dgslam.viz.viewer import MapViewer, snapshot_map
-
         self.dir = Path(run_dir)
         if not (self.dir / "metrics.json").is_file():
             raise FileNotFoundError(f"{self.dir}: not a run folder (no metrics.json)")
@@ -39,8 +38,6 @@ class RunView:
         self.metrics = m
         self.viewer = v = MapViewer(port=port, host=host, title=f"dgslam: {self.dir.name}")
         if (self.dir / "map.ply").is_file():
-            from dgslam.gaussians.map import GaussianMap
-
             v.set_map(snapshot_map(GaussianMap.import_ply(self.dir / "map.ply"), max_splats))
         for name, color in (("traj_gt.txt", (120, 120, 120)), ("traj_est.txt", (40, 90, 220))):
             if (self.dir / name).is_file():

@@ -6,8 +6,10 @@ from pathlib import Path
 
 from dgslam.data.config import DataConfig
 from dgslam.data.errors import DatasetError
+from dgslam.data.faults import with_faults
 from dgslam.data.scannet import ScanNetSequence
 from dgslam.data.sequence import Sequence
+from dgslam.data.synthetic import ensure_sequence
 from dgslam.data.tum import BonnSequence, TUMSequence
 
 
@@ -21,8 +23,6 @@ def sequence_path(cfg: DataConfig) -> Path:
 
 def load_sequence(cfg: DataConfig) -> Sequence:
     """The sequence ``cfg`` names, with ``data.faults`` applied (dgslam.data.faults)."""
-    from dgslam.data.faults import with_faults
-
     return with_faults(_load(cfg), list(cfg.faults))
 
 
@@ -48,8 +48,6 @@ def _load(cfg: DataConfig) -> Sequence:
     if cfg.dataset == "scannet":
         return ScanNetSequence(sequence_path(cfg), fps=cfg.scannet_fps, **common)
     if cfg.dataset == "synthetic":
-        from dgslam.data.synthetic import ensure_sequence  # lazy: the generator is its own sub-package
-
         folder = ensure_sequence(
             preset=cfg.synthetic_preset,
             seed=cfg.synthetic_seed,

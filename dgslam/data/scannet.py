@@ -14,6 +14,7 @@ import warnings
 from pathlib import Path
 from typing import Optional, Sequence as Seq, Union
 
+import cv2
 import numpy as np
 
 from dgslam.data.cameras import SCANNET_DEPTH_SCALE, CameraModel
@@ -95,8 +96,6 @@ class ScanNetSequence(Sequence):
         if intrinsics is None:
             K = read_matrix_file(path / "intrinsic" / "intrinsic_depth.txt")
             # intrinsic_depth.txt has no image size: take it from the first depth image.
-            import cv2
-
             d0 = cv2.imread(str(depth[ids[0]]), cv2.IMREAD_UNCHANGED)
             if d0 is None or d0.ndim != 2:
                 raise DatasetError(f"unreadable depth image: {depth[ids[0]]}")

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Literal, Optional, Sequence as Seq
 
+import cv2
 import numpy as np
 
 from dgslam.data.association import nearest
@@ -19,6 +20,7 @@ from dgslam.data.cameras import CameraModel
 from dgslam.data.errors import DatasetError
 from dgslam.data.frame import Frame, GroundTruth
 from dgslam.data.images import FrameGeometry, read_depth, read_rgb
+from dgslam.data.tum_format import poses_to_tq, tq_to_poses
 from dgslam.geometry.camera import Intrinsics
 
 OnBadFrame = Literal["error", "skip"]
@@ -70,8 +72,6 @@ def check_pose_matrix(M: Optional[Seq], name: str) -> Optional[np.ndarray]:
 
 def slerp_poses(P0: np.ndarray, P1: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Interpolate poses ``[N, 4, 4]`` with weights ``w [N]`` in [0, 1]: translation linear, rotation slerp."""
-    from dgslam.data.tum_format import poses_to_tq, tq_to_poses
-
     t0, q0 = poses_to_tq(P0)
     t1, q1 = poses_to_tq(P1)
     dot = np.sum(q0 * q1, -1)
@@ -200,8 +200,6 @@ class Sequence:
             raise DatasetError(f"{where}: {e}") from None
         native = self.geometry.camera.intrinsics
         if self._resize_color_to_depth and rgb.shape[:2] != depth.shape:
-            import cv2
-
             rgb = cv2.resize(rgb, (depth.shape[1], depth.shape[0]), interpolation=cv2.INTER_AREA)
         if rgb.shape[:2] != depth.shape:
             raise DatasetError(

@@ -15,8 +15,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
+import cv2
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from dgslam.data.cameras import TUM_CAMERAS, camera_from_name, parse_camera_arg
 from dgslam.data.frame import Frame
@@ -54,8 +56,6 @@ class Row:
 
 
 def _read_masks(folder: Path, frames: list[Frame]) -> list[np.ndarray]:
-    import cv2
-
     out = []
     H, W = frames[0].depth.shape
     for f in frames:
@@ -105,8 +105,6 @@ def track_sequence(seq: LoadedSequence, cfg: FrontendConfig, device: torch.devic
 
     Returns (the front end, camera-to-world poses ``[N, 4, 4]`` of every frame, seconds spent).
     """
-    from tqdm import tqdm
-
     fe = Frontend(cfg, seq.frames[0].intrinsics, device)
     t0 = time.perf_counter()
     it = tqdm(seq.frames, desc=f"frontend {seq.name} masks={'gt' if use_masks else 'none'}", disable=not progress,

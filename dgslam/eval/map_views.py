@@ -22,6 +22,11 @@ import torch
 from dgslam.data.association import associate
 from dgslam.eval.render_metrics import psnr_ssim
 from dgslam.eval.trajectory import Trajectory
+from dgslam.gaussians.map import GaussianMap
+from dgslam.mapping.keyframe import downscale_images, downscale_intrinsics
+from dgslam.masks.evaluate import gt_dynamic_of_frame
+from dgslam.render.config import RenderConfig
+from dgslam.render.render import render_from_config
 
 
 @dataclass
@@ -59,12 +64,6 @@ def map_view_scores(map_ply: str | os.PathLike, est: Trajectory, seq, frames: Se
     Returns:
         :class:`MapViewScore` (PSNR/SSIM means over the frames that had a pose; NaN when none had).
     """
-    from dgslam.gaussians.map import GaussianMap
-    from dgslam.mapping.keyframe import downscale_images, downscale_intrinsics
-    from dgslam.masks.evaluate import gt_dynamic_of_frame
-    from dgslam.render.config import RenderConfig
-    from dgslam.render.render import render_from_config
-
     cfg = render_cfg or RenderConfig()
     gmap = GaussianMap.import_ply(map_ply, device=device)
     has_masks = (Path(seq.path) / "dynamic_mask").is_dir()

@@ -10,6 +10,8 @@ import numpy as np
 import torch
 
 from dgslam.geometry.camera import Intrinsics
+from dgslam.geometry.se3 import inverse, transform_points
+from dgslam.render import render
 
 Tensor = torch.Tensor
 
@@ -61,9 +63,6 @@ def depth_spread(mapper, pose_c2w: Tensor, out) -> Tensor:
     colours, so ``E[z] = sum w z / alpha`` and ``std = sqrt(E[z^2] - E[z]^2)``. Large where a pixel blends surfaces
     at different depths (silhouettes, where the expected depth is a "curtain" between foreground and background).
     """
-    from dgslam.geometry.se3 import inverse, transform_points
-    from dgslam.render import render
-
     gmap = mapper.gmap
     T = inverse(pose_c2w.to(torch.float64)).to(device=gmap.device, dtype=gmap.dtype)
     z = transform_points(T, gmap.means.detach())[:, 2]

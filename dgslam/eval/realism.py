@@ -57,6 +57,7 @@ import numpy as np
 import torch
 
 from dgslam.data.sequence import DatasetWarning, Sequence
+from dgslam.data.synthetic.contact_sheet import depth_colormap, label_tile
 from dgslam.data.tum import MANIFEST, TUMSequence
 from dgslam.eval.rpe import rotation_angle_deg
 from dgslam.frontend.config import FrontendConfig
@@ -313,8 +314,6 @@ def format_markdown(rows: list[dict[str, Any]]) -> str:
 def sheet_row(path: Union[str, Path], kind: str, frames: int = 0, tiles: int = 3, tile_width: int = 320) -> np.ndarray:
     """One row of a side-by-side picture: ``tiles`` frames spread over the folder's first ``frames`` (0 = all),
     each as colour then colour-mapped depth (black = no reading) -> RGB ``[h, 2 * tiles * tile_width, 3]`` uint8."""
-    from dgslam.data.synthetic.contact_sheet import depth_colormap, label_tile
-
     path = Path(path)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DatasetWarning)

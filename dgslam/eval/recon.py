@@ -17,6 +17,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from dgslam.eval.ate import match_trajectories
+
 N_POINTS = 200_000
 RATIO_THRESHOLD = 0.05  # metres
 
@@ -55,8 +57,6 @@ def first_pose_alignment(gt, est, max_dt: float = 0.02) -> np.ndarray:
     world is its first camera, so this is how its map is placed in the ground-truth frame (the ATE's position-only
     alignment leaves the rotation ill-determined on short trajectories).
     """
-    from dgslam.eval.ate import match_trajectories
-
     m = match_trajectories(gt, est, max_dt)
     if len(m.gt) == 0:
         raise ValueError("no estimated pose matches a ground-truth pose in time")

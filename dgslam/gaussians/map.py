@@ -31,6 +31,7 @@ from typing import Iterator, Mapping
 import torch
 
 from dgslam.gaussians import optim as _optim
+from dgslam.gaussians.ply import read_ply, write_ply
 from dgslam.gaussians.sh import rgb_to_sh_dc
 from dgslam.utils.io import atomic_path
 
@@ -268,8 +269,6 @@ class GaussianMap:
 
     def export_ply(self, path: str | os.PathLike) -> None:
         """Write the standard 3DGS PLY (binary little-endian) atomically; see :mod:`dgslam.gaussians.ply`."""
-        from dgslam.gaussians.ply import write_ply
-
         write_ply(path, {k: v.detach() for k, v in self._params.items()})
 
     @classmethod
@@ -277,8 +276,6 @@ class GaussianMap:
         cls, path: str | os.PathLike, device: torch.device | str | None = "cpu", dtype: torch.dtype = torch.float32
     ) -> "GaussianMap":
         """Read a 3DGS PLY (any SH degree <= 3; missing higher coefficients are zero)."""
-        from dgslam.gaussians.ply import read_ply
-
         return cls(**read_ply(path), device=device, dtype=dtype)
 
     # ------------------------------------------------------------------ misc

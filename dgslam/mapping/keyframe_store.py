@@ -16,6 +16,7 @@ from typing import Iterator, MutableMapping, Optional
 import torch
 
 from dgslam.mapping.keyframe import MapKeyframe
+from dgslam.utils.io import atomic_path
 
 
 class KeyframeStore(MutableMapping):
@@ -81,8 +82,6 @@ class KeyframeStore(MutableMapping):
             old, _ = self._loaded.popitem(last=False)
             kf = self._kf[old]
             if old not in self._written:
-                from dgslam.utils.io import atomic_path
-
                 with atomic_path(self._path(old)) as tmp:
                     torch.save({"rgb": kf.rgb, "depth": kf.depth}, tmp)
                 self._written.add(old)

@@ -20,6 +20,9 @@ Keyframe poses are not optimised here (the front end and fine tracking own them)
 from __future__ import annotations
 
 import logging
+import shutil
+import tempfile
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -92,10 +95,6 @@ class Mapper:
         self.birth = torch.zeros(0, dtype=torch.long, device=device)  # [N] keyframe counter at which each Gaussian was added
         self.keyframes = KeyframeStore(self._resident_keyframes(cfg), spill_dir)  # frame index -> MapKeyframe
         if self.keyframes.in_memory > 0 and spill_dir is None:
-            import shutil
-            import tempfile
-            import weakref
-
             self.keyframes.folder = Path(tempfile.mkdtemp(prefix="dgslam-keyframes-"))
             weakref.finalize(self.keyframes, shutil.rmtree, str(self.keyframes.folder), True)
         self.order: list[int] = []  # frame indices of mapped keyframes, in order

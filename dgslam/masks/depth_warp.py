@@ -45,9 +45,11 @@ marks it (``combine="any"``, the default). ``"all"`` intersects the dynamic mask
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -300,10 +302,6 @@ def depth_warp_mask_reference(
 
     For tests on small images only.
     """
-    import math
-
-    import numpy as np
-
     H, W = depth_i.shape
     Di = depth_i.double().cpu().numpy()
     Djs = [d.double().cpu().numpy() for d in depths_j]

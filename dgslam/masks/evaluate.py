@@ -15,11 +15,13 @@ A ratio with a zero denominator (no ground-truth or no marked pixel) is NaN (nul
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional, Sequence
 
+import cv2
 import numpy as np
 import torch
 from tqdm import tqdm
@@ -98,8 +100,6 @@ def gt_dynamic_of_frame(seq, name: str) -> np.ndarray:
     """The ground-truth dynamic mask of frame ``name`` of ``seq`` (a :class:`dgslam.data.sequence.Sequence` whose folder
     has ``dynamic_mask/``) taken through the sequence's own undistortion, resize and crop (nearest neighbour), so it
     lies on the frame as loaded -> ``[H, W]`` bool."""
-    import dataclasses
-
     native = seq.geometry.camera.intrinsics
     m = read_gt_dynamic(seq.path, name, (native.height, native.width)).astype(np.float32)
     _, out = dataclasses.replace(seq.geometry, depth_trunc=0.0).apply(np.zeros((*m.shape, 3), np.float32), m)
@@ -159,8 +159,6 @@ def evaluate_sequence(
 
 # ----------------------------------------------------------------------------- picture grid
 def _depth_image(depth: np.ndarray, dmax: float) -> np.ndarray:
-    import cv2
-
     d = np.clip(depth / max(dmax, 1e-6), 0, 1)
     col = cv2.applyColorMap((255 * (1 - d)).astype(np.uint8), cv2.COLORMAP_TURBO)[:, :, ::-1]
     col[depth <= 0] = 0
@@ -185,8 +183,6 @@ def mask_grid(samples: Sequence[GridSample], scale: float = 0.5, titles: Optiona
     Mask columns: white = marked and dynamic in the ground truth, red = marked but static (false
     alarm), blue = dynamic but not marked (missed); the ground-truth column is plain white.
     """
-    import cv2
-
     heads = ["colour", "depth", "depth-warp mask", "semantic mask", "fused mask", "ground truth"]
     rows = []
     for k, s in enumerate(samples):

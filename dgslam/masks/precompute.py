@@ -9,11 +9,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional
 
+import cv2
 import numpy as np
 from tqdm import tqdm
 
 from dgslam.masks.semantic.base import SemanticProvider
-from dgslam.utils.io import write_image_atomic
+from dgslam.utils.image_io import write_image_atomic
 
 
 def list_colour_frames(seq_dir: str | Path) -> list[Path]:
@@ -43,8 +44,6 @@ def list_colour_frames(seq_dir: str | Path) -> list[Path]:
 def precompute_semantic(seq_dir: str | Path, provider: SemanticProvider, out_dir: str | Path,
                         limit: Optional[int] = None, progress: bool = True) -> list[Path]:
     """Write ``out_dir/<stem>.png`` (0/255) for each colour frame of ``seq_dir``; returns the written paths."""
-    import cv2
-
     frames = list_colour_frames(seq_dir)[: limit if limit else None]
     out_dir = Path(out_dir)
     written = []

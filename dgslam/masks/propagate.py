@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from dgslam.geometry.camera import Intrinsics
@@ -97,8 +98,6 @@ def as_ages(mask: Tensor) -> Tensor:
 def propagate_labels_reference(depth_i, pose_i, depths_j, poses_j, ages_j, intr: Intrinsics, tolerance: float,
                                max_age: int) -> Tensor:
     """Per-pixel loop twin of :func:`propagate_labels` (float64), for tests on small images."""
-    import numpy as np
-
     H, W = depth_i.shape
     Di = depth_i.double().cpu().numpy()
     out = torch.full((H, W), -1, dtype=torch.long)

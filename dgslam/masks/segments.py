@@ -15,6 +15,8 @@ object from the floor or wall it stands on.
 from __future__ import annotations
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 
 def concave_links(points: np.ndarray, valid: np.ndarray, axis: int, baseline: int, threshold: float) -> np.ndarray:
@@ -70,9 +72,6 @@ def depth_segments(depth: np.ndarray, rel_jump: float, intr=None, concave: float
     Returns:
         (labels ``[H, W]`` int, -1 for invalid pixels, else 0..n-1; n).
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     H, W = depth.shape
     d = depth.astype(np.float64)
     valid = d > 0

@@ -7,6 +7,8 @@ import torch
 
 from dgslam.geometry import se3
 from dgslam.geometry.camera import Intrinsics
+from dgslam.render.gsplat_backend import from_gsplat, gsplat_inputs
+from dgslam.render.gsplat_reference import rasterization_reference
 from dgslam.render.render import render_tensors
 
 Tensor = torch.Tensor
@@ -44,9 +46,6 @@ def _render_with_grads(scene, cam, T_cw, bg, backend, loss_w):
     xi = torch.zeros(6, device=T_cw.device, dtype=T_cw.dtype, requires_grad=True)
     T = se3.se3_exp(xi) @ T_cw
     if backend == "gsplat_ref":
-        from dgslam.render.gsplat_backend import from_gsplat, gsplat_inputs
-        from dgslam.render.gsplat_reference import rasterization_reference
-
         args = gsplat_inputs(s["means"], s["quats"], s["scales"], s["opacities"], s["sh"], cam, T, 0.01, 3)
         out = from_gsplat(*rasterization_reference(**args), bg, scene["means"].shape[0])
     else:

@@ -22,6 +22,8 @@ from __future__ import annotations
 import torch
 from torch.utils.checkpoint import checkpoint
 
+from dgslam.render import cpu_kernel
+
 Tensor = torch.Tensor
 
 TILE = 16  # pixels per tile side (both backends bin Gaussians to 16x16 tiles)
@@ -74,8 +76,6 @@ def rasterize(
             means2d, conics, colors, opacities, depths, radii, width, height, background, chunk_elems=chunk_elems
         )
     if backend == "cpu":
-        from dgslam.render import cpu_kernel
-
         if cpu_kernel.cpu_kernel_available():
             return cpu_kernel.rasterize_cpu(
                 means2d, conics, colors, opacities, depths, radii, width, height, background

@@ -37,9 +37,11 @@ import numpy as np
 import torch
 
 from dgslam.config import write_yaml_atomic
+from dgslam.eval.mesh import fuse_tsdf, rendered_views, write_mesh_atomic
 from dgslam.eval.trajectory import Trajectory, write_trajectory
 from dgslam.slam.config import SLAMConfig
-from dgslam.utils.io import write_image_atomic, write_json_atomic
+from dgslam.utils.image_io import write_image_atomic
+from dgslam.utils.io import write_json_atomic
 
 log = logging.getLogger("dgslam.slam")
 
@@ -182,8 +184,6 @@ class RunWriter:
                               evenly_spread(kf_ids, cfg.output.preview_images))
         mesh_info = {}
         if cfg.output.mesh and len(mapper):
-            from dgslam.eval.mesh import fuse_tsdf, rendered_views, write_mesh_atomic
-
             t0 = time.perf_counter()
             mesh = fuse_tsdf(rendered_views(mapper, kf_ids, cfg.output.mesh_min_opacity, cfg.output.mesh_max_depth_std), mapper.intr,
                              cfg.output.mesh_voxel, cfg.output.mesh_trunc, cfg.output.mesh_depth_max)

@@ -20,6 +20,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Optional
 
+from tqdm import tqdm
+
 from dgslam.utils.io import write_json_atomic
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -144,8 +146,6 @@ def run_tasks(tasks: Iterable[Task], backend: str = "local", address: Optional[s
             todo.append(i)
     bar = None
     if progress and todo:
-        from tqdm import tqdm
-
         bar = tqdm(total=len(todo), unit="run", desc=f"runs ({backend})", dynamic_ncols=True)
 
     def done(i: int, r: dict) -> None:

@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Optional
 
+import cv2
 import numpy as np
 import torch
 
@@ -215,8 +216,6 @@ class Relocaliser:
         return {"cfg": self.cfg, "_dis": None}
 
     def _flow(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        import cv2
-
         if self._dis is None:
             self._dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
         return self._dis.calc(a, b, None)

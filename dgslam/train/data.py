@@ -25,6 +25,14 @@ from typing import Optional
 import numpy as np
 import torch
 
+from dgslam.data import load_sequence
+from dgslam.data.cameras import camera_from_name
+from dgslam.data.config import DataConfig
+from dgslam.geometry.projective import cell_grid
+from dgslam.geometry.se3 import se3_exp
+from dgslam.masks.evaluate import read_gt_dynamic
+from dgslam.train.ground_truth import grid_flow
+
 log = logging.getLogger("dgslam.train")
 
 Tensor = torch.Tensor
@@ -61,9 +69,6 @@ class SeqEntry:
 
 
 def _synthetic(cfg: TrainDataConfig, preset: str, seed: int):
-    from dgslam.data import load_sequence
-    from dgslam.data.config import DataConfig
-
     w, h = cfg.size
     if w % 8 or h % 8:
         raise ValueError(f"train data.size {cfg.size}: width and height must be multiples of 8")
@@ -82,10 +87,6 @@ def _synthetic(cfg: TrainDataConfig, preset: str, seed: int):
 
 
 def _tum(cfg: TrainDataConfig, folder: str):
-    from dgslam.data import load_sequence
-    from dgslam.data.cameras import camera_from_name
-    from dgslam.data.config import DataConfig
-
     cam = cfg.tum_camera or camera_from_name(Path(folder)) or ""
     dc = DataConfig(dataset="tum", root="/", sequence=str(Path(folder).resolve()), camera=cam, resize=list(cfg.size))
     return load_sequence(dc)
@@ -164,8 +165,6 @@ class ClipDataset(torch.utils.data.Dataset):
         (a ``start_near_truth`` fraction of items) the ground truth with frames after the first perturbed by a
         random twist (``start_noise_m`` per axis, ``start_noise_deg`` per axis, in the camera frame). Its own
         generator, so the option leaves the clip stream unchanged."""
-        from dgslam.geometry.se3 import se3_exp
-
         rng = np.random.default_rng([self.seed, k, 1])
         if self.start_near_truth <= 0 or rng.random() >= self.start_near_truth:
             return poses[:1].repeat(len(poses), 1, 1)
@@ -200,8 +199,6 @@ class ClipDataset(torch.utils.data.Dataset):
         raise ValueError(f"train data: no clip of {self.clip_len} frames with ground truth found (item {k})")
 
     def __getitem__(self, k: int) -> dict:
-        from dgslam.masks.evaluate import read_gt_dynamic
-
         s, ids = self.draw(int(k))
         e = self.entries[s]
         imgs, deps, dyns = [], [], []
@@ -228,9 +225,6 @@ def sequence_flow_table(e: SeqEntry, max_gap: int, min_depth: float = 0.1) -> np
     frame i's 1/8-grid cell centres with sensor depth that land in front of camera ``i + g`` and inside its image
     (:func:`dgslam.train.ground_truth.grid_flow` with ground-truth poses, no occlusion test; moving objects counted as
     static: a sampling statistic, not a target); nan past the end, where a pose is missing or where no cell lands."""
-    from dgslam.geometry.projective import cell_grid
-    from dgslam.train.ground_truth import grid_flow
-
     n = len(e.seq)
     poses = torch.from_numpy(np.asarray(e.seq.ground_truth.poses, dtype=np.float64))
     out = np.full((n, max_gap), np.nan)

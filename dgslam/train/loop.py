@@ -23,13 +23,17 @@ from typing import Optional
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from dgslam.config import to_dict, write_yaml_atomic
+from dgslam.eval.align import umeyama
+from dgslam.frontend.network.checkpoint import load_droid_checkpoint
 from dgslam.frontend.network.droid_net import DroidNet, NetSize
 from dgslam.train.config import TrainConfig
 from dgslam.train.data import ClipDataset, StepSampler, first_item, load_sequences
 from dgslam.train.losses import clip_targets, training_loss
 from dgslam.train.unroll import unroll
+from dgslam.utils.cli import resolve_device
 from dgslam.utils.io import atomic_path
 
 log = logging.getLogger("dgslam.train")
@@ -71,8 +75,6 @@ def _save(path: Path, obj: dict) -> None:
 
 def clip_ate_cm(un, clip: dict) -> float:
     """ATE (cm, SE(3)-aligned) of the clip's poses after the last update against the ground truth."""
-    from dgslam.eval.align import umeyama
-
     est = torch.linalg.inv(un.poses[-1].detach()).cpu().numpy()[:, :3, 3]
     gt = clip["poses"].numpy()[:, :3, 3]
     R, t, _ = umeyama(est, gt, with_scale=False)
@@ -121,9 +123,6 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike, resume: bool = False, pr
 
     ``stop_after``: stop (with a checkpoint) after this step, as a killed run would have (``--resume`` continues).
     """
-    from dgslam.frontend.network.checkpoint import load_droid_checkpoint
-    from dgslam.utils.cli import resolve_device
-
     out = Path(out_dir)
     device = resolve_device(cfg.device)
     torch.set_num_threads(max(1, cfg.threads))
@@ -172,8 +171,6 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike, resume: bool = False, pr
                                          collate_fn=first_item, num_workers=cfg.workers)
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=cfg.optim.steps, initial=step, unit="step", desc="train update", dynamic_ncols=True)
     amp = cfg.optim.amp and device.type == "cuda"
     acc: list[dict] = []

@@ -31,6 +31,7 @@ from typing import Optional
 import torch
 
 from dgslam.geometry import se3
+from dgslam.geometry.camera import Intrinsics
 from dgslam.geometry.projective import cell_grid
 from dgslam.train.ground_truth import grid_flow
 from dgslam.train.unroll import Unrolled
@@ -65,8 +66,6 @@ class Targets:
 
 
 def clip_targets(clip: dict, un: Unrolled, occlusion_tol: float) -> Targets:
-    from dgslam.geometry.camera import Intrinsics
-
     dev = un.ii.device
     poses, depths, dyn = clip["poses"].to(dev), clip["depths"].to(dev), clip["dynamic"].to(dev)
     N, H, W = depths.shape

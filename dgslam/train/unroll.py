@@ -11,6 +11,7 @@ depths of every iteration back through the BA into the targets, weights and damp
 """
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from typing import Optional
 
@@ -71,8 +72,6 @@ def unroll(net, clip: dict, cfg: UnrollConfig, device: torch.device, amp: bool =
 
     ``amp``: the network (not the BA, which stays float64) under bfloat16 autocast on CUDA.
     """
-    import contextlib
-
     def net_ctx():
         return torch.autocast("cuda", dtype=torch.bfloat16) if (amp and device.type == "cuda") else contextlib.nullcontext()
 

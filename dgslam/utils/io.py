@@ -46,18 +46,3 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
 
 def write_json_atomic(path: str | os.PathLike, obj: Any, indent: int = 2) -> None:
     write_text_atomic(path, json.dumps(obj, indent=indent, sort_keys=False) + "\n")
-
-
-def write_image_atomic(path: str | os.PathLike, image) -> None:
-    """Write an image with OpenCV (format from the suffix; RGB ``[H, W, 3]`` arrays are converted to BGR)."""
-    import cv2
-    import numpy as np
-
-    image = np.asarray(image)
-    if image.ndim == 3 and image.shape[2] == 3:
-        image = image[..., ::-1]
-    path = Path(path)
-    ok, buf = cv2.imencode(path.suffix, np.ascontiguousarray(image))
-    if not ok:
-        raise IOError(f"could not encode image {path}")
-    write_bytes_atomic(path, buf.tobytes())

@@ -20,6 +20,8 @@ from typing import Optional
 import numpy as np
 import torch
 
+from dgslam.eval.ate import ate
+from dgslam.eval.trajectory import Trajectory
 from dgslam.viz.viewer import MapViewer, snapshot_map
 
 log = logging.getLogger("dgslam.viz")
@@ -157,8 +159,6 @@ class LiveViewer:
         """RMSE (m) of the positions so far against the ground truth: the evaluator's SE(3)-aligned ATE."""
         if self.gt is None or len(t) < 3:
             return None
-        from dgslam.eval.ate import ate
-        from dgslam.eval.trajectory import Trajectory
 
         poses = np.tile(np.eye(4), (len(t), 1, 1))
         poses[:, :3, 3] = pos

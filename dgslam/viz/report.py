@@ -24,7 +24,9 @@ from pathlib import Path
 from typing import Optional
 
 import numpy as np
+import yaml
 
+from dgslam.eval import ate, read_trajectory
 from dgslam.eval.plots import _pyplot, _save, draw_ate_error, draw_trajectory
 from dgslam.utils.io import write_text_atomic
 
@@ -49,8 +51,6 @@ def ate_label(rmse_m: Optional[float]) -> str:
 
 
 def _read_config(run_dir: Path) -> dict:
-    import yaml
-
     p = run_dir / "config.yaml"
     try:
         return yaml.safe_load(p.read_text()) or {} if p.is_file() else {}
@@ -62,8 +62,6 @@ def _read_config(run_dir: Path) -> dict:
 def _ate_of(run_dir: Path, cfg: dict):
     """ATE result of the folder's ``traj_est.txt`` against ``traj_gt.txt`` (None where either is missing or too
     short)."""
-    from dgslam.eval import ate, read_trajectory
-
     est_p, gt_p = run_dir / "traj_est.txt", run_dir / "traj_gt.txt"
     if not (est_p.is_file() and gt_p.is_file()):
         return None
@@ -217,8 +215,6 @@ def write_report(run_dir: str | Path, large_mask: float = 0.2, strip: int = 6) -
 
 
 def _read_positions(path: Path) -> Optional[np.ndarray]:
-    from dgslam.eval import read_trajectory
-
     try:
         return read_trajectory(path).poses[:, :3, 3] if path.is_file() else None
     except ValueError:

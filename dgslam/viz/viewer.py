@@ -16,9 +16,12 @@ and a panel: numbers (``frames``, ``frames/s``, ``keyframes``, ``Gaussians``, ``
 from __future__ import annotations
 
 import logging
+import socket
 from typing import Optional
 
 import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
 
 log = logging.getLogger("dgslam.viz")
 
@@ -33,8 +36,6 @@ def gaussians_for_viser(means: np.ndarray, scales: np.ndarray, quats_xyzw: np.nd
     (0, 1), sh_dc ``[N, 3]`` -> ``centers [M, 3]``, ``covariances [M, 3, 3]`` (``R diag(s^2) R^T``), ``rgbs [M, 3]`` in
     [0, 1] (``0.5 + C0 * dc``), ``opacities [M, 1]``; ``max_count``: keep the most opaque ``M`` (None = all).
     """
-    from scipy.spatial.transform import Rotation
-
     n = len(means)
     idx = np.arange(n)
     if max_count is not None and n > max_count:
@@ -50,8 +51,6 @@ def gaussians_for_viser(means: np.ndarray, scales: np.ndarray, quats_xyzw: np.nd
 def snapshot_map(gmap, max_count: Optional[int] = None) -> Optional[dict]:
     """Copies of a :class:`dgslam.gaussians.map.GaussianMap`'s arrays for :meth:`MapViewer.set_map` (None when the
     map is empty). Call it where the map is not being changed (the mapping worker's thread)."""
-    import torch
-
     if len(gmap) == 0:
         return None
     with torch.no_grad():
@@ -63,8 +62,6 @@ def snapshot_map(gmap, max_count: Optional[int] = None) -> Optional[dict]:
 
 
 def _wxyz(c2w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    from scipy.spatial.transform import Rotation
-
     q = Rotation.from_matrix(c2w[:3, :3]).as_quat()  # xyzw
     return np.array([q[3], q[0], q[1], q[2]]), np.asarray(c2w[:3, 3], np.float64)
 
@@ -85,8 +82,6 @@ class ViewerPortBusy(OSError):
 def check_port(host: str, port: int) -> None:
     """:class:`ViewerPortBusy` when ``host:port`` cannot be listened on (``port`` 0 = any free one: always fine).
     viser would quietly move to the next free port; a user who asked for one gets told instead."""
-    import socket
-
     if int(port) == 0:
         return
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:

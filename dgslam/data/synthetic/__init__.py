@@ -8,7 +8,8 @@ Public API::
 """
 from dgslam.data.synthetic.cache import ensure_sequence, sequence_key
 from dgslam.data.synthetic.config import SyntheticPreset
-from dgslam.data.synthetic.generate import GENERATOR_VERSION, PRESET_DIR, build_world, frame_images, generate_sequence, load_preset, render_view
+from dgslam.data.synthetic.generate import GENERATOR_VERSION, build_world, frame_images, generate_sequence, render_view
+from dgslam.data.synthetic.preset import PRESET_DIR, load_preset
 
 __all__ = [
     "ensure_sequence",

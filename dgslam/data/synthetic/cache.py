@@ -9,7 +9,8 @@ import tempfile
 from pathlib import Path
 
 from dgslam.config import to_dict
-from dgslam.data.synthetic.generate import GENERATOR_VERSION, load_preset, write_sequence
+from dgslam.data.synthetic.generate import GENERATOR_VERSION, write_sequence
+from dgslam.data.synthetic.preset import load_preset
 
 COMPLETE_MARKER = "manifest.json"  # written last; its presence in a renamed folder means complete
 

@@ -5,9 +5,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from tqdm import tqdm
 
-from dgslam.data.synthetic.generate import build_world, frame_images, load_preset
-from dgslam.utils.io import write_image_atomic
+from dgslam.data.synthetic.generate import build_world, frame_images
+from dgslam.data.synthetic.preset import load_preset
+from dgslam.utils.image_io import write_image_atomic
 
 
 def depth_colormap(depth: np.ndarray, depth_scale: float, max_depth: float = 6.0) -> np.ndarray:
@@ -28,8 +30,6 @@ def label_tile(img: np.ndarray, text: str) -> np.ndarray:
 
 def contact_sheet(presets: list[str], frames_per_preset: int = 2, tile_width: int = 320, overrides=(), progress: bool = True) -> np.ndarray:
     """Render ``frames_per_preset`` evenly spaced frames of each preset -> RGB grid ``[rows * h, 4 * w, 3]``."""
-    from tqdm import tqdm
-
     rows = []
     jobs = [(p, k) for p in presets for k in range(frames_per_preset)]
     worlds = {}

@@ -9,7 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 
 from dgslam.data.synthetic.actors import KIND_STATIC, Part
 from dgslam.data.synthetic.mesh import Mesh, concat
@@ -128,6 +127,8 @@ class DynamicScenes:
 
     def cast(self, rays: np.ndarray, key: np.ndarray) -> dict:
         """Rays ``[N, 6]`` meant for instants ``key [N]`` -> ``t`` (inf = miss), primitive ids of ``merged``, uvs, normals."""
+        import open3d as o3d  # seconds to import: only when a sequence is rendered, not with dgslam.data
+
         N = len(rays)
         if self._scene is None or N == 0:
             return {"t": np.full(N, np.inf, np.float32), "prim": np.zeros(N, np.int64), "uv": np.zeros((N, 2), np.float32), "normal": np.zeros((N, 3), np.float32)}
@@ -185,6 +186,8 @@ def _screen_box(vertices: np.ndarray, T_wc: np.ndarray, intr: Intrinsics, margin
 
 
 def _scene(mesh: Mesh) -> o3d.t.geometry.RaycastingScene:
+    import open3d as o3d
+
     sc = o3d.t.geometry.RaycastingScene()
     if len(mesh.triangles):
         sc.add_triangles(mesh.vertices.astype(np.float32), mesh.triangles.astype(np.uint32))
@@ -236,6 +239,8 @@ class Renderer:
         declines are shaded here. With ``scenes``, every band's moving parts are its ``key`` in it and are cast
         in one call over the image columns ``columns = (u0, u1)`` (all when None).
         """
+        import open3d as o3d
+
         H, W = rays.shape[:2]
         ou, ov = origin
         hit = self._scene.cast_rays(o3d.core.Tensor(rays))

@@ -20,6 +20,7 @@ from typing import Callable, Optional
 from dgslam.masks.config import SemanticConfig
 from dgslam.masks.semantic.base import NoSemantic, SemanticProvider
 from dgslam.masks.semantic.files import FileMaskProvider, MaskFileError, SyntheticMaskProvider, read_mask_file
+from dgslam.masks.semantic.mediapipe import MediapipePersonProvider, litert_available
 
 __all__ = [
     "SemanticProvider", "NoSemantic", "FileMaskProvider", "SyntheticMaskProvider", "MaskFileError",
@@ -43,7 +44,6 @@ def resolve_auto(cfg: SemanticConfig, sequence_dir: Optional[str | Path]) -> tup
         folder = _mask_folder(cfg, sequence_dir)
         if folder.is_dir() and any(folder.iterdir()):
             return "precomputed", f"semantic prior: precomputed masks in {folder}"
-    from dgslam.masks.semantic.mediapipe import litert_available
 
     model = Path(cfg.mediapipe_model).expanduser()
     if model.is_file() and litert_available():
@@ -72,7 +72,5 @@ def make_semantic_provider(cfg: SemanticConfig, sequence_dir: Optional[str | Pat
     if cfg.provider == "synthetic":
         return SyntheticMaskProvider(sequence_dir, cfg.missing)
     if cfg.provider == "mediapipe":
-        from dgslam.masks.semantic.mediapipe import MediapipePersonProvider
-
         return MediapipePersonProvider(cfg.mediapipe_model, cfg.mediapipe_threshold)
     raise ValueError(f"masks.semantic.provider = {cfg.provider!r}: expected none|auto|precomputed|synthetic|mediapipe")

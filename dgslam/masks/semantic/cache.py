@@ -16,6 +16,7 @@ import os
 from pathlib import Path
 from typing import Optional
 
+import cv2
 import numpy as np
 
 from dgslam.masks.semantic.base import SemanticProvider
@@ -54,8 +55,6 @@ class CachedPrior(SemanticProvider):
         self.read = 0  # frames read from the cache
 
     def mask(self, name: str, rgb: Optional[np.ndarray] = None, shape: Optional[tuple[int, int]] = None):
-        import cv2
-
         path = self.folder / f"{name}.png"
         if path.is_file():
             m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)

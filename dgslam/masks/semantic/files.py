@@ -16,6 +16,7 @@ import warnings
 from pathlib import Path
 from typing import Iterable, Literal, Optional
 
+import cv2
 import numpy as np
 
 from dgslam.masks.semantic.base import SemanticProvider
@@ -36,8 +37,6 @@ def read_mask_file(path: Path, fmt: Literal["labels", "binary"], dynamic_labels:
         except Exception as e:  # noqa: BLE001 - any read failure is reported with the file
             raise MaskFileError(f"{path}: cannot read mask: {e}") from None
     else:
-        import cv2
-
         arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if arr is None:
             raise MaskFileError(f"{path}: cannot read mask image")

@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 from typing import Optional
 
+import cv2
 import numpy as np
 
 from dgslam.masks.semantic.base import SemanticProvider
@@ -85,8 +86,6 @@ class MediapipePersonProvider(SemanticProvider):
 
     def probability(self, rgb: np.ndarray) -> np.ndarray:
         """``rgb [H, W, 3]`` (uint8, or float in [0, 1]) -> person probability ``[H, W]`` float32."""
-        import cv2
-
         if rgb.ndim != 3 or rgb.shape[2] != 3:
             raise ValueError(f"mediapipe provider: expected an RGB image [H, W, 3], got {list(rgb.shape)}")
         x = rgb.astype(np.float32)

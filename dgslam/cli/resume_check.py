@@ -12,13 +12,14 @@ The tool behind ``tests/test_resume.py`` and ``scripts/bench_resume.py``. A run 
   previous checkpoint are collected, at its ``commits``-th commit;
 * ``finish``: the child runs to the end.
 
-The two inner kill points are made by running the child as ``python -m dgslam.eval.resume_check --kill-at-commit N
+The two inner kill points are made by running the child as ``python -m dgslam.cli.resume_check --kill-at-commit N
 --stage torn|uncollected RUN_ARGS...``: this module's ``main`` patches the checkpoint writer of that process and then
 calls ``dgslam run``'s ``main``. Nothing in the pipeline itself knows about it.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import pickle
 import signal
@@ -28,6 +29,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
+
+from dgslam.cli.run import main as run_main
+from dgslam.slam import checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 STAGES = ("torn", "uncollected")
@@ -64,7 +68,7 @@ def run_command(config: str | os.PathLike, overrides: Sequence[str], out: str | 
     if resume:
         args.append("--resume")
     if fate is not None and fate.how in STAGES:
-        return [sys.executable, "-m", "dgslam.eval.resume_check", "--kill-at-commit", str(fate.commits),
+        return [sys.executable, "-m", "dgslam.cli.resume_check", "--kill-at-commit", str(fate.commits),
                 "--stage", fate.how, *args]
     return [sys.executable, str(ROOT / "scripts" / "run_slam.py"), *args]
 
@@ -126,8 +130,6 @@ def launch(config, overrides: Sequence[str], out, resume: bool, fate: Fate, env:
 
 def same_outputs(ref: str | os.PathLike, out: str | os.PathLike) -> dict:
     """Byte-for-byte comparison of two finished run folders: ``{traj, map, keyframes, status, resumes}``."""
-    import json
-
     ref, out = Path(ref), Path(out)
 
     def same(name: str) -> bool:
@@ -145,8 +147,6 @@ def same_outputs(ref: str | os.PathLike, out: str | os.PathLike) -> dict:
 # ------------------------------------------------------------------------------------------------ the inner kill
 def _install_kill(stage: str, at_commit: int) -> None:
     """Make this process SIGKILL itself inside its ``at_commit``-th ``checkpoint.write`` at ``stage``."""
-    from dgslam.slam import checkpoint
-
     calls = {"n": 0}
     write_state = checkpoint._fsync_write
     collect = checkpoint.BlobStore.collect
@@ -176,14 +176,12 @@ def _install_kill(stage: str, at_commit: int) -> None:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m dgslam.eval.resume_check",
+    ap = argparse.ArgumentParser(prog="python -m dgslam.cli.resume_check",
                                  description="dgslam run, killing itself inside its N-th checkpoint commit (tests)")
     ap.add_argument("--kill-at-commit", type=int, required=True, metavar="N")
     ap.add_argument("--stage", choices=STAGES, required=True)
     args, rest = ap.parse_known_args(argv)
     _install_kill(args.stage, args.kill_at_commit)
-    from dgslam.cli.run import main as run_main
-
     return run_main(rest)
 
 
