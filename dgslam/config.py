@@ -16,7 +16,9 @@ Example::
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import os
+import re
 import tempfile
 import types
 import typing
@@ -270,9 +272,6 @@ def write_yaml_atomic(obj: Any, path: str | os.PathLike) -> None:
 # ----------------------------------------------------------------------------- documentation
 def field_comments(cls: type) -> dict[str, str]:
     """``{field: comment}`` from the ``# ...`` trailing each field line of dataclass ``cls``'s source."""
-    import inspect
-    import re
-
     src = inspect.getsource(cls)
     out = {}
     pat = re.compile(r"^\s+(\w+)\s*:\s*[^#]*?#\s*(?:type:\s*ignore\S*\s*#\s*)?(.*)$")

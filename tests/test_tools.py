@@ -68,7 +68,7 @@ def _free_port() -> int:
 def test_report_is_written_and_its_ate_label_is_the_metrics_one(run_dir):
     from PIL import Image
 
-    from dgslam.viz.report import ate_label, write_report
+    from dgslam.eval.report import ate_label, write_report
 
     m = json.loads((run_dir / "metrics.json").read_text())
     assert (run_dir / "report.png").is_file() and (run_dir / "report.html").is_file()  # written by the run itself
@@ -86,7 +86,7 @@ def test_report_is_written_and_its_ate_label_is_the_metrics_one(run_dir):
 
 
 def test_report_without_ground_truth(run_dir, tmp_path):
-    from dgslam.viz.report import write_report
+    from dgslam.eval.report import write_report
 
     d = tmp_path / "r"
     shutil.copytree(run_dir, d)

@@ -25,6 +25,7 @@ from dgslam.frontend.network.checkpoint import CheckpointError as WeightsError
 from dgslam.frontend.update import WeightsNotFoundError
 from dgslam.masks.semantic.files import MaskFileError
 from dgslam.utils.cli import add_override_argument, debug_wanted, user_error
+from dgslam.viz.live import RunViewer
 from dgslam.viz.viewer import ViewerPortBusy, check_port
 
 
@@ -51,9 +52,11 @@ def main(argv=None) -> int:
         if args.viewer is not None:  # before the run starts, so a taken port leaves no run folder behind
             check_port("127.0.0.1", args.viewer)
         cfg = load_run_config(args.config, args.overrides, args.ablation, args.out)
-        m = run_from_config(cfg, progress=not args.no_progress, resume=args.resume, viewer_port=args.viewer,
-                            viewer_wait=float("inf") if args.viewer_wait < 0 else args.viewer_wait,
-                            on_viewer=lambda url: print(f"viewer: {url}", file=sys.stderr, flush=True))
+        viewer = None
+        if args.viewer is not None:
+            viewer = RunViewer(args.viewer, float("inf") if args.viewer_wait < 0 else args.viewer_wait,
+                               on_url=lambda url: print(f"viewer: {url}", file=sys.stderr, flush=True))
+        m = run_from_config(cfg, progress=not args.no_progress, resume=args.resume, viewer=viewer)
     except (ConfigError, DatasetError, CheckpointError, RunFolderBusy, MaskFileError, WeightsError,
             WeightsNotFoundError, ViewerPortBusy) as e:
         return user_error(e, args.debug)

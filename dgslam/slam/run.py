@@ -12,7 +12,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Iterable, Optional
+from typing import Callable, Iterable, Optional
 
 import numpy as np
 import torch
@@ -22,7 +22,6 @@ from tqdm import tqdm
 from dgslam.config import ConfigError, to_dict
 from dgslam.data import load_sequence
 from dgslam.eval.run_eval import evaluate_run
-from dgslam.eval.trajectory import Trajectory
 from dgslam.masks.semantic import make_semantic_provider
 from dgslam.masks.semantic.aligned import FrameAlignedSemantic
 from dgslam.masks.semantic.cache import CachedPrior, cache_folder
@@ -37,7 +36,7 @@ from dgslam.slam.runlock import RunFolderLock
 from dgslam.slam.system import DGSLAM
 from dgslam.slam.worker import MappingWorkerError
 from dgslam.utils.cli import resolve_device
-from dgslam.viz.report import write_report
+from dgslam.eval.report import write_report
 
 log = logging.getLogger("dgslam.slam")
 
@@ -81,15 +80,14 @@ def load_run_config(config: str | Path, overrides: Iterable[str] = (), ablations
 
 
 def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, frontend_factory=None,
-                    resume: bool = False, viewer_port: Optional[int] = None, viewer_wait: float = 0.0,
-                    on_viewer=None) -> dict:
+                    resume: bool = False, viewer: Optional[Callable] = None) -> dict:
     """Run DG-SLAM as ``cfg`` says; returns the final ``metrics.json`` content.
 
     ``resume``: continue from the last checkpoint in ``cfg.output.dir`` (:class:`dgslam.slam.checkpoint.CheckpointError`
     when there is none or its config differs). ``sequence`` replaces the loader (tests); ``frontend_factory`` replaces
-    the front end (tests). ``viewer_port``: serve the live page (dgslam/viz/live.py; viser is imported only then) on
-    127.0.0.1 at that port (0 = a free one); ``on_viewer(url)`` is told where; ``viewer_wait``: seconds the page stays
-    up after the run (``inf`` = until Ctrl-C).
+    the front end (tests). ``viewer(seq, slam)``: an outer layer's hooks for this run (the live page,
+    dgslam/viz/live.py, made by ``dgslam run --viewer``): an object with ``after_frame(slam, frame)``,
+    ``finished(slam)`` (it may block, to keep a page up) and ``close()``; nothing here knows what it shows.
 
     The run holds the output folder's lock (dgslam/slam/runlock.py) from before it reads the checkpoint until it
     returns: a second process on the same folder gets :class:`dgslam.slam.runlock.RunFolderBusy` and touches nothing.
@@ -99,12 +97,11 @@ def run_from_config(cfg: SLAMConfig, progress: bool = True, sequence=None, front
     if note is not None:
         print(note, file=sys.stderr, flush=True)
     with RunFolderLock(cfg.output.dir):
-        return _run_locked(cfg, device, progress, sequence, frontend_factory, resume, viewer_port, viewer_wait,
-                           on_viewer)
+        return _run_locked(cfg, device, progress, sequence, frontend_factory, resume, viewer)
 
 
 def _run_locked(cfg: SLAMConfig, device: torch.device, progress: bool, sequence, frontend_factory, resume: bool,
-                viewer_port: Optional[int], viewer_wait: float, on_viewer) -> dict:
+                viewer: Optional[Callable]) -> dict:
     """:func:`run_from_config`'s body, with the run folder's lock held (``device``: ``cfg.device`` resolved)."""
     ck = read_resume_checkpoint(cfg) if resume else None
     t_setup = time.perf_counter()
@@ -135,10 +132,8 @@ def _run_locked(cfg: SLAMConfig, device: torch.device, progress: bool, sequence,
             writer.metrics["trace"] = [p for p in writer.metrics.get("trace", []) if p[0] <= ck.frames]
             writer.write_metrics(resumed_at_frame=ck.frames, resumes=int(writer.metrics.get("resumes", 0)) + 1)
         saver = CheckpointSaver(cfg, to_dict(cfg), slam.keyframes_made, ck.store if ck is not None else None)
-        if viewer_port is not None:
-            live = start_viewer(viewer_port, seq, slam)
-            if on_viewer is not None:
-                on_viewer(live.url)
+        if viewer is not None:
+            live = viewer(seq, slam)
         setup["models_s"] = time.perf_counter() - t1
         t1 = time.perf_counter()
         setup["kernel"] = warm_up_renderer(cfg, device)
@@ -189,7 +184,6 @@ def _run_locked(cfg: SLAMConfig, device: torch.device, progress: bool, sequence,
         write_run_report(writer.dir)
         if live is not None:
             live.finished(slam)
-            hold_viewer(live, viewer_wait)
         checkpoint.remove(writer.dir)  # the run is complete: nothing left to resume
         shutil.rmtree(writer.dir / SPILL_DIR, ignore_errors=True)  # keyframe images kept on disk during the run
         return writer.metrics
@@ -208,30 +202,8 @@ def _run_locked(cfg: SLAMConfig, device: torch.device, progress: bool, sequence,
         writer.close()
 
 
-def start_viewer(port: int, seq, slam: DGSLAM):
-    """The live page of this run (ground truth shown where the sequence has it: display and scoring only)."""
-    gt = None
-    if seq.ground_truth is not None:
-        gt = Trajectory.from_ground_truth(seq.ground_truth)
-    live = LiveViewer(port=port, gt=gt, intr=slam.intr, max_dt=slam.cfg.eval.max_dt, title=f"dgslam: {Path(str(seq.path)).name}")
-    log.info("viewer: %s", live.url)
-    return live
-
-
-def hold_viewer(live, seconds: float) -> None:
-    """Keep the page up ``seconds`` after the run (``inf``: until Ctrl-C)."""
-    if seconds <= 0:
-        return
-    end = time.monotonic() + seconds
-    try:
-        while time.monotonic() < end:
-            time.sleep(min(0.5, max(0.0, end - time.monotonic())))
-    except KeyboardInterrupt:
-        pass
-
-
 def write_run_report(run_dir: Path) -> None:
-    """``report.png`` / ``report.html`` (dgslam/viz/report.py) of the run folder; a failure is logged, never raised
+    """``report.png`` / ``report.html`` (dgslam/eval/report.py) of the run folder; a failure is logged, never raised
     (the run's results stand without their picture)."""
     try:
         write_report(run_dir)

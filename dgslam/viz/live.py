@@ -15,6 +15,7 @@ import logging
 import queue
 import threading
 import time
+from pathlib import Path
 from typing import Optional
 
 import numpy as np
@@ -170,3 +171,47 @@ class LiveViewer:
         except ValueError:  # nothing matched yet
             return None
         return float(r.stats["rmse"]) if r.stats["n"] >= 3 else None
+
+
+class RunViewer:
+    """``dgslam run --viewer``'s hooks into a run (:func:`dgslam.slam.run.run_from_config`'s ``viewer``): the live page
+    of the run on ``port`` (0 = a free one), ground truth shown where the sequence has it (display and scoring only),
+    kept up ``wait`` seconds after the run (``inf``: until Ctrl-C). ``on_url(url)`` is told where the page is."""
+
+    def __init__(self, port: int, wait: float = 0.0, on_url=None):
+        self.port, self.wait, self.on_url = port, wait, on_url
+
+    def __call__(self, seq, slam) -> "RunViewer":
+        gt = Trajectory.from_ground_truth(seq.ground_truth) if seq.ground_truth is not None else None
+        self.live = LiveViewer(port=self.port, gt=gt, intr=slam.intr, max_dt=slam.cfg.eval.max_dt,
+                               title=f"dgslam: {Path(str(seq.path)).name}")
+        log.info("viewer: %s", self.live.url)
+        if self.on_url is not None:
+            self.on_url(self.live.url)
+        return self
+
+    @property
+    def url(self) -> str:
+        return self.live.url
+
+    def after_frame(self, slam, frame) -> None:
+        self.live.after_frame(slam, frame)
+
+    def finished(self, slam) -> None:
+        self.live.finished(slam)
+        hold(self.wait)
+
+    def close(self) -> None:
+        self.live.close()
+
+
+def hold(seconds: float) -> None:
+    """Keep the page up ``seconds`` (``inf``: until Ctrl-C)."""
+    if seconds <= 0:
+        return
+    end = time.monotonic() + seconds
+    try:
+        while time.monotonic() < end:
+            time.sleep(min(0.5, max(0.0, end - time.monotonic())))
+    except KeyboardInterrupt:
+        pass
