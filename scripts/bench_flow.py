@@ -30,7 +30,7 @@ from dgslam.config import from_dict  # noqa: E402
 from dgslam.data.tum import TUMSequence  # noqa: E402
 from dgslam.frontend.config import FrontendConfig  # noqa: E402
 from dgslam.frontend.flow_eval import evaluate_pairs, spread_pairs  # noqa: E402
-from dgslam.frontend.update import make_update_operator  # noqa: E402
+from dgslam.frontend.operators import make_update_operator  # noqa: E402
 from dgslam.utils.cli import resolve_device  # noqa: E402
 from dgslam.utils.io import write_json_atomic  # noqa: E402
 

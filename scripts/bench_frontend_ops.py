@@ -33,7 +33,11 @@ def _fresh_import(root: Path):
         del sys.modules[k]
     sys.path.insert(0, str(root))
     try:
-        from dgslam.frontend import ba, classical, config
+        from dgslam.frontend import ba, config
+        try:
+            from dgslam.frontend.operators import classical
+        except ImportError:  # a checkout from before dgslam/frontend/operators/
+            from dgslam.frontend import classical
         from dgslam.geometry import camera, se3
     finally:
         sys.path.pop(0)

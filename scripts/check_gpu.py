@@ -65,7 +65,7 @@ def droid_parity(device: torch.device, dry: bool) -> dict:
     import torch.nn.functional as F
 
     from dgslam.frontend.config import FrontendConfig
-    from dgslam.frontend.droid_update import DroidUpdate, coords_grid
+    from dgslam.frontend.operators.droid import DroidUpdate, coords_grid
     from dgslam.frontend.network import DroidNet
 
     torch.backends.cuda.matmul.allow_tf32 = False

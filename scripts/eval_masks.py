@@ -62,8 +62,9 @@ def frontend_poses(seq, cfg, device, cache_dir: Path | None = None) -> tuple[np.
     from tqdm import tqdm
 
     for frame in tqdm(seq, desc=f"frontend {Path(seq.path).name}", total=len(seq)):
-        fe.track(frame)
-    poses = fe.finalize().cpu().numpy()
+        if fe.track(frame).needs_mask:
+            fe.complete_keyframe(frame.index, None)
+    poses = fe.finish(None, None, 1)[0].numpy()
     if poses.shape[0] != len(seq):
         raise RuntimeError(f"frontend returned {poses.shape[0]} poses for {len(seq)} frames")
     sec = time.perf_counter() - t0

@@ -34,9 +34,9 @@ from dgslam.utils.io import write_json_atomic  # noqa: E402
 # (alternatives that nest), or for the rows in SUMMED the sum of its entries (separate calls)
 STAGES: list[tuple[str, list[tuple[str, str]]]] = [
     ("loading frames (I/O, undistortion)", [("dgslam/slam/run.py", "frames_only")]),
-    ("front end (all)", [("dgslam/frontend/frontend.py", "track")]),
-    ("front end: flow", [("dgslam/frontend/classical.py", "update")]),
-    ("front end: flow pairs (optical flow)", [("dgslam/frontend/classical.py", "_flows")]),
+    ("front end (all)", [("dgslam/frontend/frontend.py", "track"), ("dgslam/frontend/frontend.py", "complete_keyframe")]),
+    ("front end: flow", [("dgslam/frontend/operators/classical.py", "update")]),
+    ("front end: flow pairs (optical flow)", [("dgslam/frontend/operators/classical.py", "_flows")]),
     ("front end: BA", [("dgslam/frontend/ba.py", "dense_ba")]),
     ("motion masks", [("dgslam/masks/generator.py", "keyframe_mask")]),
     ("fine tracking", [("dgslam/tracking/fine.py", "track")]),
@@ -58,7 +58,7 @@ STAGES: list[tuple[str, list[tuple[str, str]]]] = [
     ("evaluation", [("dgslam/slam/run.py", "evaluate_run")]),
 ]
 
-SUMMED = {"mapping: KD-tree (adding)"}
+SUMMED = {"mapping: KD-tree (adding)", "front end (all)"}
 
 
 def stage_table(stats: pstats.Stats, frames: int, total: float) -> list[dict]:

@@ -81,7 +81,7 @@ def test_zero_weight_and_masked_residuals_change_nothing():
     torch.testing.assert_close(a[0], b[0], rtol=0, atol=1e-12)
     torch.testing.assert_close(a[1], b[1], rtol=0, atol=1e-12)
     # a motion mask multiplied into the weights (the frontend's masked_weight) acts the same way
-    from dgslam.frontend.factor_graph import masked_weight
+    from dgslam.frontend.cells import masked_weight
 
     mask = (torch.rand(3, H, W, generator=gen) > 0.4).to(torch.float64)
     wm = masked_weight(torch.rand(target.shape, generator=gen, dtype=torch.float64), mask, ii)

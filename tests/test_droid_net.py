@@ -4,7 +4,7 @@ import torch
 import torch.nn.functional as F
 
 from dgslam.frontend.config import FrontendConfig
-from dgslam.frontend.droid_update import DroidUpdate, coords_grid
+from dgslam.frontend.operators.droid import DroidUpdate, coords_grid
 from dgslam.frontend.network import (
     CheckpointError,
     CorrPyramid,
@@ -13,7 +13,7 @@ from dgslam.frontend.network import (
     upsample_convex,
 )
 from dgslam.frontend.network.corr import correlation_volume, corr_lookup_reference
-from dgslam.frontend.update import UpdateOperator, make_update_operator
+from dgslam.frontend.operators import UpdateOperator, make_update_operator
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from dgslam.frontend.classical import ClassicalUpdate, block_affine_intercept, blocks, gauss_weight, rigid_depth_fit
 from dgslam.frontend.config import FrontendConfig
-from dgslam.frontend.update import UpdateOperator, make_update_operator
+from dgslam.frontend.operators import UpdateOperator, make_update_operator
+from dgslam.frontend.operators.classical import ClassicalUpdate
+from dgslam.frontend.operators.classical_ops import block_affine_intercept, blocks, gauss_weight, rigid_depth_fit
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -376,7 +377,7 @@ def test_spread_pairs_spreads_starts_and_drops_pairs_without_ground_truth():
 
 
 def test_cell_weighted_mean_against_pixel_loop():
-    from dgslam.frontend.motion_filter import cell_weighted_mean
+    from dgslam.frontend.cells import cell_weighted_mean
 
     rng = np.random.default_rng(3)
     mag = torch.from_numpy(rng.random((12, 20)))

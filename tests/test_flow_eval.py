@@ -9,7 +9,7 @@ import torch
 
 from dgslam.data.frame import Frame
 from dgslam.frontend.flow_eval import cell_ground_truth, evaluate_pairs
-from dgslam.frontend.update import FlowRevision
+from dgslam.frontend.operators import FlowRevision
 from dgslam.geometry.camera import Intrinsics
 
 INTR = Intrinsics(fx=100.0, fy=100.0, cx=31.5, cy=23.5, width=64, height=48)

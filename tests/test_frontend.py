@@ -1,119 +1,19 @@
 """The coarse-tracking driver with an oracle update operator (ground-truth correspondences)."""
-from typing import Optional
-
 import numpy as np
 import torch
 
-from dgslam.data.frame import Frame
-from dgslam.frontend.config import FrontendConfig
-from dgslam.frontend.frontend import Frontend
+from dgslam.frontend.frontend import Frontend, KeyframeUpdate
 from dgslam.frontend.trajectory_filler import resolve_pose
-from dgslam.frontend.update import FlowRevision
 from dgslam.geometry import se3
-from dgslam.geometry.camera import Intrinsics
-from dgslam.geometry.projective import cell_grid, reproject
-
-W, H = 96, 64
-INTR = Intrinsics(fx=80.0, fy=80.0, cx=47.5, cy=31.5, width=W, height=H)
-# the scene: three planes n . x = c (world), seen from cameras near the origin looking along +z
-PLANES = [(np.array([0.0, 0.0, 1.0]), 3.0), (np.array([0.0, -1.0, 0.0]), 0.8), (np.array([1.0, 0.0, 0.3]), 1.4)]
-
-
-def _depth(T_wc: np.ndarray, intr: Intrinsics, h: int, w: int) -> np.ndarray:
-    """Ray-cast depth (camera z, metres) of the planes for pixel centres of an h x w image."""
-    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    rays = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1)  # z = 1
-    R, t = T_wc[:3, :3], T_wc[:3, 3]
-    best = np.full((h, w), np.inf)
-    for n, c in PLANES:
-        nr = rays @ (R.T @ n)
-        s = (c - n @ t) / np.where(np.abs(nr) < 1e-9, 1e-9, nr)
-        best = np.where((s > 0.05) & (s < best), s, best)
-    return np.where(np.isfinite(best), best, 0.0)
-
-
-def _trajectory(n: int) -> list[np.ndarray]:
-    out = []
-    for k in range(n):
-        xi = torch.tensor([0.012 * k, 0.004 * np.sin(k), 0.006 * k, 0.01 * np.sin(0.5 * k), 0.004 * k, 0.0], dtype=torch.float64)
-        out.append(se3.se3_exp(xi).numpy())
-    return out
-
-
-def _frames(poses):
-    frames = []
-    for k, T in enumerate(poses):
-        d = _depth(T, INTR, H, W).astype(np.float32)
-        rgb = np.zeros((H, W, 3), np.float32)
-        frames.append(Frame(index=k, timestamp=float(k), rgb=rgb, depth=d, intrinsics=INTR))
-    return frames
-
-
-class OracleUpdate:
-    """Targets = correspondences induced by the TRUE poses and depths; optional garbage in a box."""
-
-    def __init__(self, poses_wc, corrupt_box: Optional[tuple] = None):
-        self.poses_wc = {k: torch.as_tensor(T) for k, T in enumerate(poses_wc)}
-        self.gintr = INTR.scaled(W // 8, H // 8)
-        self.frames: set[int] = set()
-        self.corrupt_box = corrupt_box
-        self.calls = 0
-
-    def add_frame(self, idx, image, depth):
-        self.frames.add(idx)
-
-    def remove_frame(self, idx):
-        self.frames.discard(idx)
-
-    def drop_edges(self, ii, jj):
-        pass
-
-    def retire_edges(self, ii, jj):
-        pass
-
-    def has_pair(self, a, b):
-        return False  # stateless: every edge new to the graph costs new work
-
-    def _true(self, ii, jj):
-        fr = sorted(set(ii.tolist()) | set(jj.tolist()))
-        pos = {f: k for k, f in enumerate(fr)}
-        G = torch.stack([se3.inverse(self.poses_wc[f]) for f in fr])
-        disp = torch.stack([torch.as_tensor(1 / _depth(self.poses_wc[f].numpy(), self.gintr, H // 8, W // 8)) for f in fr])
-        li = torch.tensor([pos[f] for f in ii.tolist()])
-        lj = torch.tensor([pos[f] for f in jj.tolist()])
-        return reproject(G, disp, self.gintr, li, lj)
-
-    def update(self, ii, jj, coords, valid):
-        assert all(int(f) in self.frames for f in torch.cat([ii, jj]))
-        self.calls += 1
-        rep = self._true(ii, jj)
-        target = rep.coords.float()
-        weight = rep.valid[..., None].float().expand(*rep.valid.shape, 2).clone()
-        if self.corrupt_box is not None:
-            y0, y1, x0, x1 = self.corrupt_box
-            target[:, y0:y1, x0:x1] += 7.0
-        return FlowRevision(target=target, weight=weight)
-
-    def mean_flow(self, a, b, weight=None):
-        rep = self._true(torch.tensor([a]), torch.tensor([b]))
-        g = cell_grid(H // 8, W // 8, torch.float64)
-        mag = (rep.coords[0] - g).norm(dim=-1)
-        if weight is None:
-            return float(mag.mean() * 8)
-        return float((mag * weight).sum() / weight.sum() * 8)
-
-
-def _cfg(**kw):
-    cfg = FrontendConfig(filter_thresh=3.0, keyframe_thresh=0.3, frontend_window=6, max_factors=20, iters1=3, iters2=1)
-    for k, v in kw.items():
-        setattr(cfg, k, v)
-    return cfg
+from dgslam.geometry.projective import cell_grid
+from frontend_scene import H, INTR, W, OracleUpdate, depth_of as _depth, frames_of as _frames, small_cfg as _cfg, track
+from frontend_scene import trajectory as _trajectory
 
 
 def _run(cfg, op, frames, masks=None):
     fe = Frontend(cfg, INTR, torch.device("cpu"), update_op=op)
-    results = [fe.track(f, None if masks is None else masks[k]) for k, f in enumerate(frames)]
-    return fe, results, fe.finalize()
+    results = [track(fe, f, None if masks is None else masks[k]) for k, f in enumerate(frames)]
+    return fe, results, fe.finish(None, None, 1)[0]
 
 
 def _max_err(est, poses):
@@ -127,7 +27,7 @@ def test_frontend_recovers_trajectory_with_oracle_flow():
     fe, results, est = _run(_cfg(), OracleUpdate(poses), frames)
     assert est.shape == (14, 4, 4)
     assert torch.equal(est[0], torch.eye(4, dtype=torch.float64))
-    kfs = [r.frame_index for r in results if r.is_keyframe]
+    kfs = [r.index for r in results if r.is_keyframe]
     assert 3 <= len(fe.all_keyframe_ids()) <= len(kfs) < 14  # the motion filter skipped some frames
     assert _max_err(est, poses) < 2e-3
     # the online pose of a keyframe equals its keyframe pose; depth of a keyframe is metric
@@ -149,20 +49,20 @@ def test_max_new_pairs_bounds_the_pairs_a_keyframe_adds():
         fe = Frontend(_cfg(**{**vars(cfg), "max_new_pairs": budget}), INTR, torch.device("cpu"),
                       update_op=OracleUpdate(poses))
         per_kf = []
-        orig = fe._propose_edges
+        orig = fe.ba.propose_edges
 
-        def propose():
+        def propose(op):
             before = {frozenset(p) for p in fe.graph.pairs()}
-            orig()
+            orig(op)
             new = {frozenset(p) for p in fe.graph.pairs()} - before
-            newest = fe.kf_order[-1]
-            radius = set(fe.kf_order[-2 - cfg.frontend_radius:-1])
+            newest = fe.window.order[-1]
+            radius = set(fe.window.order[-2 - cfg.frontend_radius:-1])
             per_kf.append(sum(1 for p in new if not (newest in p and (set(p) - {newest}) <= radius)))
 
-        fe._propose_edges = propose
+        fe.ba.propose_edges = propose
         for f in frames:
-            fe.track(f)
-        return per_kf, fe.finalize()
+            track(fe, f)
+        return per_kf, fe.finish(None, None, 1)[0]
 
     free, _ = added(-1)
     assert max(free) >= 3  # the proposal adds proximity pairs beyond the new keyframe's neighbours
@@ -206,7 +106,7 @@ def test_set_keyframe_pose_and_global_ba():
     k = fe.keyframe_ids()[-1]
     T = fe.keyframe_pose(k).clone()
     T[0, 3] += 0.5
-    fe.set_keyframe_pose(k, T)
+    fe.apply(KeyframeUpdate(k, pose_c2w=T))
     torch.testing.assert_close(fe.keyframe_pose(k), T)
 
 
@@ -215,10 +115,10 @@ def test_max_keyframe_gap_forces_keyframes():
     poses = _trajectory(14)
     frames = _frames(poses)
     _, res_gap, est = _run(_cfg(filter_thresh=1e9, max_keyframe_gap=4), OracleUpdate(poses), frames)
-    assert [r.frame_index for r in res_gap if r.is_keyframe] == [0, 4, 8, 12]
+    assert [r.index for r in res_gap if r.is_keyframe] == [0, 4, 8, 12]
     assert _max_err(est, poses) < 2e-3
     _, res_none, _ = _run(_cfg(filter_thresh=1e9, max_keyframe_gap=0), OracleUpdate(poses), frames)
-    assert [r.frame_index for r in res_none if r.is_keyframe] == [0]
+    assert [r.index for r in res_none if r.is_keyframe] == [0]
 
 
 def test_refill_re_places_non_keyframes():
@@ -226,18 +126,17 @@ def test_refill_re_places_non_keyframes():
     poses = _trajectory(14)
     frames = _frames(poses)
     fe = Frontend(_cfg(), INTR, torch.device("cpu"), update_op=OracleUpdate(poses))
-    results = [fe.track(f) for f in frames]
-    non_kf = [r.frame_index for r in results if not r.is_keyframe and r.frame_index not in fe.kf_order]
+    results = [track(fe, f) for f in frames]
+    non_kf = [r.index for r in results if not r.is_keyframe and r.index not in fe.all_keyframe_ids()]
     assert non_kf
     bad = non_kf[len(non_kf) // 2]
     spoil = se3.se3_exp(torch.tensor([0.03, -0.02, 0.01, 0.0, 0.02, 0.0], dtype=torch.float64))
     fe.anchors[bad].rel_cw = spoil @ fe.anchors[bad].rel_cw
-    fe.global_ba()
-    kposes = {k: v.pose_cw for k, v in fe.kf.items()}
+    kposes = fe.window.poses_cw()
     assert _max_err(torch.stack([se3.inverse(resolve_pose(f, kposes, fe.anchors)) for f in fe.frames]), poses) > 0.02
-    n = fe.refill(frames)
-    assert n == len([f for f in fe.frames if f not in fe.kf_order])
-    assert _max_err(fe.finalize(), poses) < 2e-3
+    est, n = fe.finish(frames, None, 1)
+    assert n == len([f for f in fe.frames if f not in fe.all_keyframe_ids()])
+    assert _max_err(est, poses) < 2e-3
 
 
 def test_global_ba_does_not_move_a_perfectly_consistent_graph():
@@ -248,25 +147,25 @@ def test_global_ba_does_not_move_a_perfectly_consistent_graph():
     frames = _frames(poses)
     fe = Frontend(_cfg(global_ba=True, global_ba_rounds=3, depth_prior_weight=0.0), INTR, torch.device("cpu"), update_op=OracleUpdate(poses))
     for f in frames:
-        fe.track(f)
+        track(fe, f)
     g = INTR.scaled(W // 8, H // 8)
     for k in fe.all_keyframe_ids():
-        fe.kf[k].pose_cw = se3.inverse(torch.as_tensor(poses[k]))
-        fe.kf[k].disp = torch.as_tensor(1 / _depth(poses[k], g, H // 8, W // 8))
+        fe.window[k].pose_cw = se3.inverse(torch.as_tensor(poses[k]))
+        fe.window[k].disp = torch.as_tensor(1 / _depth(poses[k], g, H // 8, W // 8))
     before = {k: fe.keyframe_pose(k).clone() for k in fe.all_keyframe_ids()}
     assert len(before) >= 3
-    fe.global_ba()
+    fe.finish(None, None, 1)
     for k, T in before.items():
         torch.testing.assert_close(fe.keyframe_pose(k), T, rtol=0, atol=1e-6)  # float32 flow targets
     # the same graph with one keyframe moved is pulled back towards the truth
     fe2 = Frontend(_cfg(global_ba=True, global_ba_rounds=3), INTR, torch.device("cpu"), update_op=OracleUpdate(poses))
     for f in frames:
-        fe2.track(f)
+        track(fe2, f)
     k = fe2.all_keyframe_ids()[len(before) // 2]
     T = fe2.keyframe_pose(k).clone()
     T[0, 3] += 0.02
-    fe2.set_keyframe_pose(k, T)
-    fe2.global_ba()
+    fe2.apply(KeyframeUpdate(k, pose_c2w=T))
+    fe2.finish(None, None, 1)
     assert float((fe2.keyframe_pose(k)[:3, 3] - torch.as_tensor(poses[k])[:3, 3]).norm()) < 0.005
 
 
@@ -276,17 +175,17 @@ def test_pinned_keyframe_is_held_by_later_bundle_adjustments():
     fe = Frontend(_cfg(), INTR, torch.device("cpu"), update_op=OracleUpdate(poses))
     pinned = None
     for f in frames:
-        r = fe.track(f)
+        r = track(fe, f)
         if pinned is None and r.is_keyframe and f.index >= 3:
             pinned = f.index
             T = fe.keyframe_pose(pinned).clone()
             T[1, 3] += 0.01  # a pose from elsewhere (e.g. fine tracking), deliberately off by 1 cm
-            fe.set_keyframe_pose(pinned, T)
-            fe.pin_keyframe(pinned)
+            fe.apply(KeyframeUpdate(pinned, pose_c2w=T))
+            fe._pin_keyframe(pinned)  # the loop's tracking.write_back: pin (relocalise pins the same way)
     if pinned in fe.all_keyframe_ids():
         torch.testing.assert_close(fe.keyframe_pose(pinned), T, rtol=0, atol=0)
     else:  # dropped as redundant: the pin goes with it
-        assert pinned not in fe.pinned
+        assert pinned not in fe.window.pinned
 
 
 def test_undo_last_forgets_a_frame_exactly():
@@ -296,16 +195,16 @@ def test_undo_last_forgets_a_frame_exactly():
     frames = _frames(poses)
     _, res_a, a = _run(_cfg(), OracleUpdate(poses), frames)
     fe = Frontend(_cfg(), INTR, torch.device("cpu"), update_op=OracleUpdate(poses))
-    fe.undoable = True
     kinds = set()
     for k, f in enumerate(frames):
-        r = fe.track(f)
+        r = track(fe, f, undoable=True)
         if k > 0:
             kinds.add(r.is_keyframe)
-            fe.undo_last()
-            fe.track(f)
+            window = fe.undo_last()
+            assert list(window) == fe.keyframe_ids()
+            track(fe, f, undoable=True)
     assert kinds == {True, False}
-    assert torch.equal(fe.finalize(), a)
+    assert torch.equal(fe.finish(None, None, 1)[0], a)
 
 
 def test_relocalise_restarts_from_a_given_pose():
@@ -313,13 +212,13 @@ def test_relocalise_restarts_from_a_given_pose():
     frames = _frames(poses)
     fe = Frontend(_cfg(), INTR, torch.device("cpu"), update_op=OracleUpdate(poses))
     for f in frames[:6]:
-        fe.track(f)
+        track(fe, f)
     # frames 6-8 never arrive; frame 9 is placed at its true pose by a relocaliser
     r = fe.relocalise(frames[9], torch.as_tensor(poses[9]))
-    assert r.is_keyframe and 9 in fe.pinned
+    assert r.is_keyframe and not r.needs_mask and 9 in fe.window.pinned and 9 in r.window
     for f in frames[10:]:
-        fe.track(f)
-    est = fe.finalize()
+        track(fe, f)
+    est, _ = fe.finish(None, None, 1)
     assert fe.frame_indices() == [0, 1, 2, 3, 4, 5, 9, 10, 11, 12, 13]
     assert _max_err(est, [poses[i] for i in fe.frame_indices()]) < 2e-3
 
@@ -367,12 +266,3 @@ def test_motion_filter_reads_the_last_keyframes_static_cells():
     clean = sum(r.is_keyframe for r in _run(_cfg(filter_static=True, **base), OracleUpdate(poses), frames, masks)[1])
     assert kfs[True] == clean
     assert kfs[False] >= 8 > clean, (kfs, clean)
-
-
-def test_a_frontend_pickled_before_filter_min_static_resumes_with_the_configs_value():
-    import pickle
-
-    poses = _trajectory(4)
-    fe, _, _ = _run(_cfg(filter_min_static=0.3), OracleUpdate(poses), _frames(poses))
-    del fe.filter.__dict__["min_static"]  # as a filter pickled by the code before the key
-    assert pickle.loads(pickle.dumps(fe)).filter.min_static == 0.3

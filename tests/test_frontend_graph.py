@@ -1,15 +1,8 @@
 """Factor-graph bookkeeping: DROID-style edge proposal, retirement to inactive edges, mask weighting."""
 import torch
 
-from dgslam.frontend.factor_graph import (
-    EdgeData,
-    FactorGraph,
-    depth_to_cell_disparity,
-    limit_new_pairs,
-    mask_to_cells,
-    masked_weight,
-    select_proximity_edges,
-)
+from dgslam.frontend.cells import depth_to_cell_disparity, mask_to_cells, masked_weight
+from dgslam.frontend.factor_graph import EdgeData, FactorGraph, limit_new_pairs, select_proximity_edges
 
 
 def test_neighbour_edges_only_when_nothing_is_close():

@@ -126,7 +126,7 @@ def test_the_unroll_feeds_the_network_what_the_front_end_does(cache):
     on a new edge at the same induced coords: same hidden state, correlation, and motion features (the residual half
     zero, the last target starting at the induced coords)."""
     from dgslam.frontend.config import FrontendConfig
-    from dgslam.frontend.droid_update import DroidUpdate
+    from dgslam.frontend.operators.droid import DroidUpdate
     from dgslam.frontend.network.droid_net import DroidNet
     from dgslam.geometry.projective import reproject
     from dgslam.train.data import ClipDataset, load_sequences
@@ -247,7 +247,7 @@ def _rows(path: Path) -> list[dict]:
 def test_tiny_run_learns_and_its_checkpoint_drives_the_front_end(cache, tmp_path):
     from dgslam.data.frame import Frame
     from dgslam.frontend.config import FrontendConfig
-    from dgslam.frontend.droid_update import DroidUpdate
+    from dgslam.frontend.operators.droid import DroidUpdate
     from dgslam.frontend.frontend import Frontend
     from dgslam.frontend.network.checkpoint import load_droid_checkpoint
     from dgslam.frontend.network.droid_net import NetSize
@@ -277,8 +277,9 @@ def test_tiny_run_learns_and_its_checkpoint_drives_the_front_end(cache, tmp_path
     fe = Frontend(fcfg, seq.intrinsics, torch.device("cpu"), update_op=op)
     for k in range(8):
         f = seq[k]
-        fe.track(Frame(k, f.timestamp, f.rgb, f.depth, f.intrinsics))
-    poses = fe.finalize()
+        if fe.track(Frame(k, f.timestamp, f.rgb, f.depth, f.intrinsics)).needs_mask:
+            fe.complete_keyframe(k, None)
+    poses, _ = fe.finish(None, None, 1)
     assert poses.shape == (8, 4, 4) and torch.isfinite(poses).all()
 
 

@@ -22,7 +22,7 @@ from dgslam.slam.run import load_run_config, run_from_config
 from dgslam.slam.runlock import RunFolderBusy
 from dgslam.slam.worker import MappingWorkerError
 from dgslam.frontend.network.checkpoint import CheckpointError as WeightsError
-from dgslam.frontend.update import WeightsNotFoundError
+from dgslam.frontend.operators import WeightsNotFoundError
 from dgslam.masks.semantic.files import MaskFileError
 from dgslam.utils.cli import add_override_argument, debug_wanted, user_error
 from dgslam.viz.viewer import ViewerPortBusy, check_port

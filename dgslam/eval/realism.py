@@ -61,7 +61,7 @@ from dgslam.data.tum import MANIFEST, TUMSequence
 from dgslam.eval.rpe import rotation_angle_deg
 from dgslam.frontend.config import FrontendConfig
 from dgslam.frontend.flow_eval import FlowAccuracy, evaluate_pairs, spread_pairs
-from dgslam.frontend.update import make_update_operator
+from dgslam.frontend.operators import make_update_operator
 
 Kind = Literal["real", "synthetic"]
 Progress = Callable[[int, int], None]  # (done, total), called after each step

@@ -6,7 +6,7 @@ Energy (Gauss-Newton with Levenberg-Marquardt damping)::
             + alpha * sum_i sum_cells [D_i > 0] (1 / D_i - d_i)^2          (RGB-D prior)
 
 ``W_ij = diag(weight_ij)``; the caller multiplies the motion mask into ``weight`` (paper:
-Sigma_ij * M), see :func:`dgslam.frontend.factor_graph.masked_weight`. Poses are world-to-camera
+Sigma_ij * M), see :func:`dgslam.frontend.cells.masked_weight`. Poses are world-to-camera
 ``G = T_cw`` perturbed on the left (:mod:`dgslam.geometry.projective`).
 
 The normal equations ``[[B, E], [E^T, C]] [dx; dz] = [v; w]`` have a diagonal depth block C

@@ -115,8 +115,9 @@ def track_sequence(seq: LoadedSequence, cfg: FrontendConfig, device: torch.devic
         static = None
         if use_masks and seq.dynamic is not None:
             static = torch.from_numpy(~seq.dynamic[k])
-        fe.track(f, static)
-    poses = fe.finalize().cpu().numpy()
+        if fe.track(f, static).needs_mask:  # the keyframe keeps the frame's mask for its other rounds
+            fe.complete_keyframe(f.index, None)
+    poses = fe.finish(None, None, 1)[0].numpy()
     return fe, poses, time.perf_counter() - t0
 
 

@@ -9,8 +9,7 @@ distance (below ``thresh``), with non-maximum suppression around existing edges,
 than ``max_age`` updates become *inactive*: their last target and weight are kept and still
 enter the bundle adjustment (no new flow is computed for them).
 
-Also here: the motion-mask weighting of residuals (paper eq. 7, Sigma_ij * M) and the 1/8-grid
-downsampling of masks and depths.
+The motion-mask weighting of the residuals and the 1/8-grid masks and depths are in :mod:`dgslam.frontend.cells`.
 """
 from __future__ import annotations
 
@@ -18,79 +17,8 @@ from dataclasses import dataclass
 from typing import Callable, Optional
 
 import torch
-import torch.nn.functional as F
 
 Tensor = torch.Tensor
-
-
-# ----------------------------------------------------------------------------- masks and depths on the grid
-def mask_to_cells(static: Tensor, min_static: float, erode_cells: int) -> Tensor:
-    """Full-res static mask ``[H, W]`` (1 static, 0 dynamic; float or bool) -> ``[H/8, W/8]`` cell weights.
-
-    A cell's weight is its static fraction, set to 0 below ``min_static``; ``erode_cells`` > 0 then
-    takes the minimum over a (2e+1)^2 neighbourhood of cells (dynamic regions grow by e cells: flow
-    near a moving object's boundary is unreliable).
-    """
-    m = static.to(torch.float32)[None, None]
-    frac = F.avg_pool2d(m, 8)
-    frac = torch.where(frac >= min_static, frac, torch.zeros_like(frac))
-    if erode_cells > 0:
-        k = 2 * erode_cells + 1
-        frac = -F.max_pool2d(-frac, k, stride=1, padding=erode_cells)
-    return frac[0, 0]
-
-
-def depth_to_cell_disparity(
-    depth: Tensor, min_valid_frac: float, max_spread: float, min_depth: float
-) -> tuple[Tensor, Tensor]:
-    """Sensor depth ``[H, W]`` (metres, 0 invalid) -> (prior, init) inverse depths ``[H/8, W/8]`` (1/m, 0 = none).
-
-    ``init``: the mean inverse depth of a cell's valid pixels when at least ``min_valid_frac`` of
-    them are valid (the BA's starting value). ``prior``: the same, only where the pixels' inverse
-    depths also spread (max - min) by at most ``max_spread`` times the mean (cells across a depth
-    edge or on a steep surface get no prior).
-    """
-    valid = (depth > min_depth).to(torch.float32)
-    inv = torch.where(depth > min_depth, 1.0 / depth.clamp_min(min_depth), torch.zeros_like(depth)).to(torch.float32)
-    cnt = F.avg_pool2d(valid[None, None], 8)[0, 0]
-    s = F.avg_pool2d(inv[None, None], 8)[0, 0]
-    mean = s / cnt.clamp_min(1e-6)
-    hi = F.max_pool2d(inv[None, None], 8)[0, 0]
-    lo = -F.max_pool2d(torch.where(valid > 0, -inv, torch.full_like(inv, -1e6))[None, None], 8)[0, 0]
-    has = cnt >= min_valid_frac
-    ok = has & ((hi - lo) <= max_spread * mean)
-    zero = torch.zeros_like(mean)
-    return torch.where(ok, mean, zero), torch.where(has, mean, zero)
-
-
-def sample_cells(grid_values: Tensor, coords: Tensor) -> Tensor:
-    """Bilinear sample of ``grid_values [E, h, w]`` at grid pixel ``coords [E, h, w, 2]`` (0 outside)."""
-    E, h, w = grid_values.shape
-    gx = 2 * coords[..., 0] / max(w - 1, 1) - 1
-    gy = 2 * coords[..., 1] / max(h - 1, 1) - 1
-    g = torch.stack([gx, gy], -1).to(grid_values.dtype)
-    return F.grid_sample(grid_values[:, None], g, mode="bilinear", padding_mode="zeros", align_corners=True)[:, 0]
-
-
-def masked_weight(
-    weight: Tensor,
-    cell_mask: Tensor,
-    ii: Tensor,
-    jj: Optional[Tensor] = None,
-    coords: Optional[Tensor] = None,
-) -> Tensor:
-    """Sigma_ij * M (paper eq. 7): weight ``[E, h, w, 2]`` times the static mask of the SOURCE cells.
-
-    The residual of edge (i -> j) lives on the cells of frame i, so frame i's mask ``M_i`` (cell
-    weights ``cell_mask [N, h, w]``, 1 static) zeroes the residuals of pixels on moving objects.
-    With ``jj`` and ``coords`` (the current induced correspondences, grid pixels) the mask of the
-    target frame j is also sampled where the cell lands: a static point hidden behind a moving
-    object in frame j has no valid correspondence either.
-    """
-    m = cell_mask[ii].to(weight.dtype)
-    if jj is not None and coords is not None:
-        m = m * sample_cells(cell_mask[jj].to(weight.dtype), coords)
-    return weight * m[..., None]
 
 
 # ----------------------------------------------------------------------------- edge bookkeeping
@@ -126,6 +54,23 @@ class FactorGraph:
 
     def __len__(self) -> int:
         return int(self.ii.numel())
+
+    def state_dict(self) -> dict:
+        """The edges as plain data: active ``ii, jj, age`` [E], inactive ``ii_inac, jj_inac`` [E'] with their
+        ``target_inac, weight_inac`` (None when there never was one), and ``last`` (the last update's edges as a
+        dict of :class:`EdgeData`'s fields, or None). The bounds come from the config."""
+        last = None if self.last is None else {"ii": self.last.ii, "jj": self.last.jj, "target": self.last.target,
+                                               "weight": self.last.weight, "coords": self.last.coords}
+        return {"ii": self.ii, "jj": self.jj, "age": self.age, "ii_inac": self.ii_inac, "jj_inac": self.jj_inac,
+                "target_inac": self.target_inac, "weight_inac": self.weight_inac, "last": last}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.ii, self.jj, self.age = state["ii"], state["jj"], state["age"]
+        self.ii_inac, self.jj_inac = state["ii_inac"], state["jj_inac"]
+        self.target_inac, self.weight_inac = state["target_inac"], state["weight_inac"]
+        last = state["last"]
+        self.last = None if last is None else EdgeData(last["ii"], last["jj"], last["target"], last["weight"],
+                                                       last["coords"])
 
     def pairs(self) -> set[tuple[int, int]]:
         return set(zip(self.ii.tolist(), self.jj.tolist()))

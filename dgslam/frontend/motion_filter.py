@@ -2,39 +2,20 @@
 
 DROID measures the mean flow over every pixel, so in a dynamic scene people walking past a still camera admit
 keyframes. With ``frontend.filter_static`` the mean is taken over the last keyframe's static cells only (its motion
-mask as the front end holds it, :func:`dgslam.frontend.factor_graph.mask_to_cells` weights): the filter then measures
+mask as the front end holds it, :func:`dgslam.frontend.cells.mask_to_cells` weights): the filter then measures
 the camera's motion. When fewer than ``frontend.filter_min_static`` of the keyframe's cells are static (the view
 filled by movers), every pixel is used again, as DROID does.
 """
 from __future__ import annotations
 
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 import torch
-import torch.nn.functional as F
 
-from dgslam.frontend.update import UpdateOperator
+if TYPE_CHECKING:
+    from dgslam.frontend.operators.base import UpdateOperator
 
 Tensor = torch.Tensor
-
-
-def cell_weighted_mean(mag: Tensor, weight: Optional[Tensor]) -> float:
-    """Mean of ``mag [h * k, w * k]`` (per-pixel flow magnitudes at ``k`` pixels per 1/8-grid cell, ``k >= 1``)
-    weighted by ``weight [h, w]`` (cell weights >= 0; each cell's weight spread over its k x k pixels); ``None`` or
-    an all-zero weight = the plain mean."""
-    mag = mag.to(torch.float64)
-    if weight is None:
-        return float(mag.mean())
-    w = weight.to(device=mag.device, dtype=torch.float64)
-    kh, kw = mag.shape[0] // w.shape[0], mag.shape[1] // w.shape[1]
-    if kh < 1 or kw < 1 or kh * w.shape[0] != mag.shape[0] or kw * w.shape[1] != mag.shape[1]:
-        raise ValueError(f"cell_weighted_mean: flow {tuple(mag.shape)} is not a whole multiple of the cell grid "
-                         f"{tuple(w.shape)}")
-    cell_mag = F.avg_pool2d(mag[None, None], (kh, kw))[0, 0]  # [h, w] the mean magnitude of each cell's pixels
-    total = float(w.sum())
-    if total <= 0:
-        return float(mag.mean())
-    return float((cell_mag * w).sum() / total)
 
 
 class MotionFilter:
@@ -51,7 +32,7 @@ class MotionFilter:
         self.min_static = float(min_static)
         self.last_flow = 0.0
 
-    def admit(self, op: UpdateOperator, last_keyframe: int, idx: int, static: Optional[Tensor] = None) -> bool:
+    def admit(self, op: "UpdateOperator", last_keyframe: int, idx: int, static: Optional[Tensor] = None) -> bool:
         """Both frames must already be added to ``op``; ``static [h, w]``: the last keyframe's static cell weights
         (None = every pixel counts). Remembers the measured flow in ``last_flow``."""
         frac = 0.0 if static is None else float(static.to(torch.float64).mean())  # weights >= 0: 0 = none static
@@ -60,3 +41,10 @@ class MotionFilter:
         else:
             self.last_flow = float(op.mean_flow(last_keyframe, idx))
         return self.last_flow > self.thresh
+
+    def state_dict(self) -> dict:
+        """``last_flow``: the flow the last :meth:`admit` measured (working-res px); the thresholds come from the config."""
+        return {"last_flow": float(self.last_flow)}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.last_flow = float(state["last_flow"])

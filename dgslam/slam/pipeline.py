@@ -5,12 +5,12 @@ Per frame (:meth:`DGSLAM.step`):
 1. the semantic prior of the frame (``Frame.semantic`` if the loader set it, else the provider), united (with
    ``masks.every_frame``, once there is a keyframe) with the frame's motion mask from its constant-velocity
    predicted pose, passed to the front end as the frame's static mask;
-2. the front end's coarse pose (DROID-style VO, :class:`dgslam.frontend.frontend.Frontend`); for a new keyframe
-   it calls back after its first BA round and gets the keyframe's motion mask (depth warp over the last
-   ``masks.window`` keyframes, united with the prior), used by its remaining BA rounds;
+2. the front end's coarse pose (DROID-style VO, :class:`dgslam.frontend.frontend.Frontend`); a new keyframe
+   stops after its first BA round (``needs_mask``) and is completed with the keyframe's motion mask at that pose
+   (depth warp over the last ``masks.window`` keyframes, united with the prior), used by its remaining BA rounds;
 3. keyframes only: fine tracking against the map (:class:`dgslam.tracking.fine.FineTracker`), the refined pose
    (``tracking.fusion: evidence``: the point between coarse and fine that the map and flow residuals favour) written
-   back into the front end (``set_keyframe_pose``; ``tracking.write_back: pin`` also holds it fixed in later BAs),
+   back into the front end (``apply(KeyframeUpdate)``; ``tracking.write_back: pin`` also holds it fixed in later BAs),
    then mapping (:class:`dgslam.mapping.mapper.Mapper`); with ``mapping.defer_until_kept`` a keyframe is mapped
    only once the front end's redundancy check at the next keyframe has kept it (dropped ones are never mapped).
 
@@ -45,6 +45,7 @@ import numpy as np
 import torch
 
 from dgslam.data.frame import Frame
+from dgslam.frontend.frontend import KeyframeUpdate
 from dgslam.geometry import se3
 from dgslam.geometry.camera import Intrinsics
 from dgslam.mapping.keyframe import MapKeyframe, downscale_images, downscale_intrinsics, downscale_static
@@ -194,6 +195,7 @@ class DGSLAM:
         from dgslam.slam import checkpoint as ck
 
         main = {k: v for k, v in self.__dict__.items() if k not in self._MAP_SIDE + self._REBUILT}
+        main["frontend"] = None if self.frontend is None else self.frontend.state_dict()
         main["timing"] = dict(self.timing)
         main["_rng"] = (torch.get_rng_state(), np.random.get_state())
         # the per-frame histories as a few arrays (dgslam.utils.packed: the cost of a checkpoint must not grow with the run)
@@ -227,8 +229,11 @@ class DGSLAM:
         main["online_poses"] = packed.unpack_tensors(main["online_poses"])
         main["position"] = packed.unpack_int_dict(main["position"])
         main["timestamps"] = [float(t) for t in np.asarray(main["timestamps"], dtype=np.float64).tolist()]
+        frontend_state = main.pop("frontend")
         side = ck.loads(map_bytes, store, self.device)
         self.__dict__.update(main)
+        if frontend_state is not None:
+            self.frontend.load_state_dict(frontend_state)
         self.__dict__.update(side)
         if self.spill_dir is not None:  # spilled keyframe images are read from this run's folder
             self.mapper.keyframes.folder = Path(self.spill_dir)
@@ -450,13 +455,6 @@ class DGSLAM:
         return dataclasses.replace(frame, depth=depth)
 
     def _step_frontend(self, pos: int, frame: Frame, rgb: Tensor, depth: Tensor, sem: Optional[Tensor]) -> None:
-        holder = {}
-
-        def mask_callback(fe, slot):
-            pose = torch.as_tensor(fe.keyframe_pose(frame.index)).to(torch.float64).cpu()
-            holder["mask"] = self._motion_mask(depth, pose, sem, key=frame.index)
-            return ~holder["mask"].fused
-
         t0, m0 = time.perf_counter(), self.timing["masks"]
         static0 = None if sem is None else ~sem
         if self.cfg.masks.every_frame and self.kf_order:
@@ -470,8 +468,11 @@ class DGSLAM:
             # away since the keyframe was made leaves its cells (the first keyframe has no other way to get a mask)
             self._refresh_masks(depth, pred, res0, keyframes=self.kf_order[-1:])
         rc = self.cfg.recovery
-        self.frontend.undoable = rc.enabled
-        tr = self.frontend.track(frame, static_mask=static0, mask_callback=mask_callback)
+        tr = self.frontend.track(frame, static0, undoable=rc.enabled)
+        kf_mask = None
+        if tr.needs_mask:  # a new keyframe after its first BA round: its motion mask at that pose, for the rest
+            kf_mask = self._motion_mask(depth, tr.pose_c2w, sem, key=frame.index)
+            tr = self.frontend.complete_keyframe(frame.index, ~kf_mask.fused)
         self.timing["frontend"] += time.perf_counter() - t0 - (self.timing["masks"] - m0)
         pose = torch.as_tensor(tr.pose_c2w).to(torch.float64).cpu()
         if rc.enabled and self.kf_order:
@@ -487,9 +488,7 @@ class DGSLAM:
             return
         # the previous admitted keyframe is mapped now that the front end has judged it (kept or dropped as redundant)
         self._settle_pending()
-        if "mask" not in holder:
-            holder["mask"] = self._motion_mask(depth, pose, sem, key=frame.index)
-        res = holder["mask"]
+        res = kf_mask if kf_mask is not None else self._motion_mask(depth, pose, sem, key=frame.index)
         coarse = pose.clone()
         tracking = None
         if self.cfg.tracking.enabled and self._wait_for_map() > 0:
@@ -505,15 +504,15 @@ class DGSLAM:
                 self._fuse(frame.index, coarse, tracking)
             if tracking.refined:
                 pose = tracking.pose_c2w
-                self.frontend.set_keyframe_pose(frame.index, pose)
+                self.frontend.apply(KeyframeUpdate(frame.index, pose_c2w=pose))
                 if (self.cfg.tracking.write_back == "pin"
                         and tracking.reliable_fraction >= self.cfg.tracking.pin_min_reliable):
-                    self.frontend.pin_keyframe(frame.index)
+                    self.frontend._pin_keyframe(frame.index)  # private until tracking.write_back=pin is removed
                 self.online_poses[-1] = pose.cpu()
                 # the depth-warp mask again from the refined pose (as the constant-velocity path does): it is what
                 # the map and the front end's later bundle adjustments of this keyframe see
                 res = self._motion_mask(depth, pose, sem, key=frame.index)
-                self.frontend.set_static_mask(frame.index, ~res.fused)
+                self.frontend.apply(KeyframeUpdate(frame.index, static=~res.fused))
         if self.cfg.mapping.defer_until_kept:
             self._register(frame, depth, res, pose)
             self._pending = (frame, rgb, depth, res, coarse, tracking)
@@ -586,13 +585,13 @@ class DGSLAM:
     def _fuse(self, index: int, coarse: Tensor, tracking: TrackingResult) -> None:
         """``tracking.fusion: evidence``: follow the fine pose along the geodesic from the coarse one (t = 0) to it
         (t = 1) as far as the front end's flow evidence allows: the largest ``t`` of ``0, 1/n, ..., 1`` at which the
-        keyframe's weighted flow residual (Frontend.pose_cost) is at most ``1 + tracking.fusion_flow_tolerance`` times
+        keyframe's weighted flow residual (Frontend.flow_cost) is at most ``1 + tracking.fusion_flow_tolerance`` times
         its value at the coarse pose and the map cost is below its coarse value. Sets ``tracking.fusion_t``."""
         cfg = self.cfg.tracking
         t0 = time.perf_counter()
         fine = tracking.pose_c2w
         xi = se3.se3_log(fine @ se3.inverse(coarse))  # left increment, world frame: P(t) = exp(t xi) coarse
-        f0 = self.frontend.pose_cost(index, coarse)
+        f0 = self.frontend.flow_cost(index, coarse)
         best_t = 1.0  # no flow evidence on this keyframe: the map decides
         if math.isfinite(f0) and f0 > 0:
             m0 = self.tracker.cost(self.mapper.gmap, coarse, tracking.exposure)
@@ -601,7 +600,7 @@ class DGSLAM:
             for i in range(n, 0, -1):  # from the fine pose back towards the coarse one
                 t = i / n
                 P = fine if i == n else se3.orthonormalize(se3.se3_exp(t * xi) @ coarse)
-                if (self.frontend.pose_cost(index, P) <= (1.0 + cfg.fusion_flow_tolerance) * f0
+                if (self.frontend.flow_cost(index, P) <= (1.0 + cfg.fusion_flow_tolerance) * f0
                         and self.tracker.cost(self.mapper.gmap, P, tracking.exposure) < m0):
                     best_t = t
                     break
@@ -631,7 +630,7 @@ class DGSLAM:
             old = self.kf_age[p]
             self.kf_age[p] = torch.where((old >= 0) & ((res.age < 0) | (old < res.age)), old, res.age)
             if p in live:
-                self.frontend.set_static_mask(p, ~grown)
+                self.frontend.apply(KeyframeUpdate(p, static=~grown))
             self.worker.submit(self.mapper.update_static, p, downscale_static(~grown, self.cfg.mapping.downscale),
                                name=f"update static mask of keyframe {p}")
         self.timing["masks"] += time.perf_counter() - t0
@@ -694,7 +693,7 @@ class DGSLAM:
         for k, P in poses.items():
             self.kf_pose[k] = P
             if self.frontend is not None:
-                self.frontend.set_keyframe_pose(k, P)
+                self.frontend.apply(KeyframeUpdate(k, pose_c2w=P))
             else:
                 self.online_poses[self.position[k]] = P.cpu()
         log.info("final refinement: %d keyframe poses refined jointly with the map (%d iterations)", len(poses),
@@ -710,7 +709,7 @@ class DGSLAM:
         """Final global BA and trajectory filler (front end), then the result.
 
         ``frames``: the sequence's frames again (in order); with ``frontend.refill`` every non-keyframe is then re-placed
-        against its keyframe's final pose and mask (:meth:`dgslam.frontend.frontend.Frontend.refill`).
+        against its keyframe's final pose and mask (:meth:`dgslam.frontend.frontend.Frontend.finish`).
         """
         if self.num_frames == 0:
             raise ValueError("DGSLAM.finish: no frames were tracked")
@@ -719,21 +718,23 @@ class DGSLAM:
         t0 = time.perf_counter()
         # the front end's global BA and trajectory filler do not read the map: they run while the worker maps the
         # last keyframes (the joint refinement, which does, waits for it)
-        if self.frontend is not None:
-            self.frontend.global_ba()
         if self.cfg.mapping.final_refine_iters > 0:
+            if self.frontend is not None:  # the joint refinement starts from the global BA's poses (finish skips it then)
+                self.frontend._global_ba_once()
             self._final_refine()
-        if self.frontend is not None and frames is not None and self.cfg.frontend.refill:
+        if self.frontend is not None:
+            refill = frames is not None and self.cfg.frontend.refill
 
             def own_static(frame: Frame):
                 sem = self._semantic(frame)
                 return None if sem is None else ~sem
 
             threads = self.cfg.slam.refill_threads or (self.threads.tracking + self.threads.mapping)
-            n = self.frontend.refill((crop_to_multiple(f, 8) for f in frames), own_static, threads=threads)
-            log.info("trajectory filler: %d frames re-placed against their keyframes' final poses and masks", n)
-        if self.frontend is not None:
-            poses = torch.as_tensor(self.frontend.finalize()).to(torch.float64).cpu().numpy()
+            final, n = self.frontend.finish((crop_to_multiple(f, 8) for f in frames) if refill else None, own_static,
+                                            threads)
+            if refill:
+                log.info("trajectory filler: %d frames re-placed against their keyframes' final poses and masks", n)
+            poses = torch.as_tensor(final).to(torch.float64).cpu().numpy()
             if poses.shape != (self.num_frames, 4, 4):
                 raise RuntimeError(f"the front end's finalize() gave {poses.shape}, expected ({self.num_frames}, 4, 4)")
         else:

@@ -17,7 +17,7 @@ from typing import Optional
 import torch
 
 from dgslam.frontend.ba import BAParams, dense_ba
-from dgslam.frontend.droid_update import MOTION_CLAMP
+from dgslam.frontend.operators.droid import MOTION_CLAMP
 from dgslam.frontend.network.corr import CorrPyramid
 from dgslam.geometry.camera import Intrinsics
 from dgslam.geometry.projective import cell_grid, reproject

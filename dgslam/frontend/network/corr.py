@@ -81,6 +81,20 @@ class CorrPyramid:
         new.levels = [v.reshape(E, h * w, *v.shape[-2:])[keep].reshape(-1, 1, *v.shape[-2:]) for v in self.levels]
         return new
 
+    def state_dict(self) -> dict:
+        """The pyramid as plain data: ``levels`` (the volumes, finest first), ``shape`` [E, h, w], ``num_levels``,
+        ``radius``; :meth:`from_state_dict` rebuilds it without computing the volumes again."""
+        return {"levels": list(self.levels), "shape": list(self.shape), "num_levels": self.num_levels,
+                "radius": self.radius}
+
+    @classmethod
+    def from_state_dict(cls, state: dict) -> "CorrPyramid":
+        new = object.__new__(cls)
+        new.num_levels, new.radius = int(state["num_levels"]), int(state["radius"])
+        new.shape = tuple(int(x) for x in state["shape"])
+        new.levels = list(state["levels"])
+        return new
+
 
 def corr_lookup_reference(volume: Tensor, coords: Tensor, radius: int) -> Tensor:
     """Slow twin of one pyramid level: the scatter form of DROID's ``corr_index`` kernel.

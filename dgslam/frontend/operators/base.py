@@ -8,20 +8,18 @@ Grid convention: frames are H x W (divisible by 8); the 1/8 grid has h = H/8, w 
 cells, with intrinsics ``intr.scaled(W // 8, H // 8)``; cell k is centred on full-res
 coordinate 8k + 3.5. All coords/targets are 1/8-grid pixel coordinates, x then y.
 
-Implementations: :class:`dgslam.frontend.classical.ClassicalUpdate` (weight-free, OpenCV
-dense optical flow) and :class:`dgslam.frontend.droid_update.DroidUpdate` (the DROID network,
-loaded from ``droid.pth``). :func:`make_update_operator` picks one from the config.
+Implementations: :class:`dgslam.frontend.operators.classical.ClassicalUpdate` (weight-free,
+OpenCV dense optical flow) and :class:`dgslam.frontend.operators.droid.DroidUpdate` (the DROID
+network, loaded from ``droid.pth``). :func:`dgslam.frontend.operators.make_update_operator` picks
+one from the config. An operator whose frames can be shared by independent copies also implements
+:class:`SharesFrames` (the trajectory filler then places frames in parallel).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
-from typing import TYPE_CHECKING, Optional, Protocol, runtime_checkable
+from typing import Any, Optional, Protocol, runtime_checkable
 
 import torch
-
-if TYPE_CHECKING:
-    from dgslam.frontend.config import FrontendConfig
 
 Tensor = torch.Tensor
 
@@ -84,22 +82,25 @@ class UpdateOperator(Protocol):
         ``weight [H/8, W/8]``: cell weights over ``idx_a``'s 1/8 grid (its static cells; None = every pixel alike)."""
         ...
 
+    def state_dict(self) -> dict[str, Any]:
+        """The operator's per-frame and per-edge state as plain containers (dicts/lists of tensors, numpy arrays,
+        ints, floats); what it was built with (config, network weights) is not part of it."""
+        ...
 
-class WeightsNotFoundError(FileNotFoundError):
-    """``frontend.weights`` names no file (a user error: the command line says so in one line)."""
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Become the operator :meth:`state_dict` described (an operator built with the same config)."""
+        ...
 
 
-def make_update_operator(cfg: "FrontendConfig", device: torch.device) -> UpdateOperator:
-    """The DROID network when ``cfg.weights`` is set, else the weight-free classical operator."""
-    if cfg.weights:
-        path = Path(cfg.weights).expanduser()
-        if not path.is_file():
-            raise WeightsNotFoundError(f"frontend.weights: checkpoint not found: {path} (give the path of droid.pth or "
-                                       f"of a model from scripts/train_update.py, or leave the key empty for the "
-                                       f"weight-free classical flow)")
-        from dgslam.frontend.droid_update import DroidUpdate
+@runtime_checkable
+class SharesFrames(Protocol):
+    """An optional capability: operators whose frames can be used by independent copies (the classical operator's
+    cached images are never changed once made). The trajectory filler then places frames with one copy per thread."""
 
-        return DroidUpdate.from_checkpoint(cfg, path, device)
-    from dgslam.frontend.classical import ClassicalUpdate
+    def adopt_frame(self, idx: int, other: Any) -> None:
+        """Use frame ``idx`` as ``other`` (an operator of the same kind) holds it, without computing it again."""
+        ...
 
-    return ClassicalUpdate(cfg, device)
+    def spawn(self) -> Any:
+        """A new operator of the same kind and config, holding no frames."""
+        ...

@@ -16,11 +16,11 @@ from typing import TYPE_CHECKING, Optional
 
 import torch
 
+from dgslam.frontend.cells import cell_weighted_mean
 from dgslam.frontend.network.checkpoint import load_droid_checkpoint
 from dgslam.frontend.network.corr import CorrPyramid
 from dgslam.frontend.network.droid_net import DroidNet
-from dgslam.frontend.motion_filter import cell_weighted_mean
-from dgslam.frontend.update import FlowRevision
+from dgslam.frontend.operators.base import FlowRevision
 
 if TYPE_CHECKING:
     from dgslam.frontend.config import FrontendConfig
@@ -37,7 +37,7 @@ def coords_grid(h: int, w: int, device=None, dtype=torch.float32) -> Tensor:
 
 
 class DroidUpdate:
-    """:class:`~dgslam.frontend.update.UpdateOperator` running the DROID network.
+    """:class:`~dgslam.frontend.operators.base.UpdateOperator` running the DROID network.
 
     Example::
 
@@ -90,6 +90,20 @@ class DroidUpdate:
     def retire_edges(self, ii: Tensor, jj: Tensor) -> None:
         """Edges leaving the active graph lose their hidden state, as in DROID-SLAM (a re-added edge starts afresh)."""
         self.drop_edges(ii, jj)
+
+    def state_dict(self) -> dict:
+        """Per frame (``frames``: fmap, net, inp) and per live edge (``edges``: [a, b, {corr, hidden, target}] rows)
+        what the network computed, and ``last_upmask``; not the network's weights (the operator is built with them)."""
+        return {"frames": {idx: dict(f) for idx, f in self._frames.items()},
+                "edges": [[a, b, {"corr": st["corr"].state_dict(), "hidden": st["hidden"], "target": st["target"]}]
+                          for (a, b), st in self._edges.items()],
+                "last_upmask": self.last_upmask}
+
+    def load_state_dict(self, state: dict) -> None:
+        self._frames = {int(idx): dict(f) for idx, f in state["frames"].items()}
+        self._edges = {(int(a), int(b)): {"corr": CorrPyramid.from_state_dict(st["corr"]), "hidden": st["hidden"],
+                                          "target": st["target"]} for a, b, st in state["edges"]}
+        self.last_upmask = state["last_upmask"]
 
     def _frame(self, idx: int) -> dict:
         if idx not in self._frames:
