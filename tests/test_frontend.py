@@ -2,7 +2,8 @@
 import numpy as np
 import torch
 
-from dgslam.frontend.frontend import Frontend, KeyframeUpdate
+from dgslam.frontend.frontend import Frontend
+from dgslam.frontend.interface import KeyframeUpdate
 from dgslam.frontend.trajectory_filler import resolve_pose
 from dgslam.geometry import se3
 from dgslam.geometry.projective import cell_grid

@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from dgslam.data.frame import Frame
-from dgslam.frontend.frontend import CoarseResult, KeyframeUpdate
+from dgslam.frontend.interface import CoarseResult, KeyframeUpdate
 from dgslam.geometry import se3
 from dgslam.slam.config import load_slam_config
 from dgslam.slam.system import DGSLAM

@@ -74,7 +74,7 @@ def masked_weight(
     jj: Optional[Tensor] = None,
     coords: Optional[Tensor] = None,
 ) -> Tensor:
-    """Sigma_ij * M (the weight of paper eq. 8): weight ``[E, h, w, 2]`` times the static mask of the SOURCE cells.
+    """Sigma_ij * M (the weight of paper eq. (8)): weight ``[E, h, w, 2]`` times the static mask of the SOURCE cells.
 
     The residual of edge (i -> j) lives on the cells of frame i, so frame i's mask ``M_i`` (cell
     weights ``cell_mask [N, h, w]``, 1 static) zeroes the residuals of pixels on moving objects.

@@ -21,7 +21,7 @@ import copy
 import time
 from collections import defaultdict
 from dataclasses import dataclass
-from typing import Callable, Iterable, Optional, Protocol, runtime_checkable
+from typing import Callable, Iterable, Optional
 
 import numpy as np
 import torch
@@ -30,6 +30,7 @@ from dgslam.data.frame import Frame
 from dgslam.frontend.cells import CellGrid
 from dgslam.frontend.config import FrontendConfig
 from dgslam.frontend.factor_graph import EdgeData, FactorGraph
+from dgslam.frontend.interface import CoarseResult, KeyframeUpdate
 from dgslam.frontend.keyframe_window import FrontendKeyframe, KeyframeWindow
 from dgslam.frontend.motion_filter import MotionFilter
 from dgslam.frontend.operators import UpdateOperator, make_update_operator
@@ -41,53 +42,6 @@ from dgslam.geometry.camera import Intrinsics
 Tensor = torch.Tensor
 F64 = torch.float64
 STATE_VERSION = 1  # of Frontend.state_dict(); a state of another version is refused
-
-
-@dataclass(frozen=True)
-class CoarseResult:
-    """What one call of the coarse tracker says about a frame."""
-
-    index: int  # Frame.index
-    pose_c2w: Tensor  # [4, 4] float64 on the host (cpu): the frame's camera-to-world pose now
-    is_keyframe: bool
-    needs_mask: bool  # a new keyframe stopped after its first BA round: call complete_keyframe next
-    window: dict[int, Tensor]  # every keyframe in the window (keyframe_ids(), oldest first) -> [4, 4] float64 cpu c2w pose after this call
-    dropped: tuple[int, ...] = ()  # keyframes this call removed as redundant
-    mean_flow: float = 0.0  # motion-filter flow to the last keyframe (working-res px)
-
-
-@dataclass(frozen=True)
-class KeyframeUpdate:
-    """A change to one keyframe from outside the front end (fine tracking, the mask stage, the map)."""
-
-    index: int
-    pose_c2w: Optional[Tensor] = None  # [4, 4] the keyframe's new camera-to-world pose
-    static: Optional[Tensor] = None  # [H, W] its static mask (1 static)
-
-
-@runtime_checkable
-class CoarseTracker(Protocol):
-    """The coarse tracking the SLAM loop drives (:class:`Frontend`; the loop's constant-velocity mode).
-
-    ``fine_every_frame``: the loop refines every frame against the map (True), or keyframes only.
-    ``checks_coarse_pose``: the loop checks the coarse pose (and fine tracking's reliable fraction) and undoes the
-    frame here on failure (True), or checks the refined pose (nothing to undo). ``commit``: the pose the loop finally
-    used for a frame. ``finish`` may return ``(None, 0)``: the loop's online poses are final."""
-
-    fine_every_frame: bool
-    checks_coarse_pose: bool
-
-    def track(self, frame: Frame, static: Optional[Tensor] = None, *, undoable: bool = False) -> CoarseResult: ...
-    def complete_keyframe(self, index: int, static: Optional[Tensor]) -> CoarseResult: ...
-    def apply(self, update: KeyframeUpdate) -> None: ...
-    def flow_cost(self, index: int, pose_c2w: Optional[Tensor] = None) -> float: ...
-    def undo_last(self) -> dict[int, Tensor]: ...
-    def relocalise(self, frame: Frame, pose_c2w: Tensor, static: Optional[Tensor] = None) -> CoarseResult: ...
-    def commit(self, index: int, pose_c2w: Tensor) -> None: ...
-    def finish(self, frames: Optional[Iterable[Frame]], static_of: Optional[Callable[[Frame], Optional[Tensor]]],
-               threads: int) -> tuple[Optional[Tensor], int]: ...
-    def state_dict(self) -> dict: ...
-    def load_state_dict(self, state: dict) -> None: ...
 
 
 class Frontend:

@@ -4,7 +4,7 @@ One *round* (:meth:`WindowBA.round`): the current poses and inverse depths induc
 factor graph, where each 1/8-grid cell of keyframe i lands in keyframe j; the update operator revises that to a
 target p*_ij with a confidence w_ij; then Gauss-Newton steps (:func:`dgslam.frontend.ba.dense_ba`) minimise
 
-    E(G, d) = sum_(i,j) || p*_ij - Pi(G_ij o Pi^-1(p_i, d_i)) ||^2_{Sigma_ij * M}          (paper eq. 8)
+    E(G, d) = sum_(i,j) || p*_ij - Pi(G_ij o Pi^-1(p_i, d_i)) ||^2_{Sigma_ij * M}          (paper eq. (8))
 
 over the window's poses and depths, with Sigma_ij = diag(w_ij) times the motion mask M (static cells,
 :func:`dgslam.frontend.cells.masked_weight`) and a Huber weight (``ba_huber``). Also here: the edge proposal of a

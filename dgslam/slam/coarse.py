@@ -1,6 +1,6 @@
 """The coarse tracker without the front end (``frontend.enabled: false``): a constant-velocity motion model.
 
-:class:`ConstantVelocityTracker` implements the front end's :class:`~dgslam.frontend.frontend.CoarseTracker`
+:class:`ConstantVelocityTracker` implements the front end's :class:`~dgslam.frontend.interface.CoarseTracker`
 interface, so the loop has one step path: it predicts each frame's pose, every ``tracking.keyframe_every``-th frame is
 a keyframe, and fine tracking refines every frame (``fine_every_frame``), whose final pose comes back by
 :meth:`commit`. It has no keyframe window, no flow evidence and nothing to undo.
@@ -12,7 +12,7 @@ from typing import Callable, Iterable, Optional
 import torch
 
 from dgslam.data.frame import Frame
-from dgslam.frontend.frontend import CoarseResult, KeyframeUpdate
+from dgslam.frontend.interface import CoarseResult, KeyframeUpdate
 from dgslam.geometry.se3 import extrapolate_constant_velocity, orthonormalize
 
 Tensor = torch.Tensor

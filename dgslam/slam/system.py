@@ -7,7 +7,7 @@ Per frame:
    colour instant, the semantic prior);
 2. with ``recovery.enabled``: an unusable frame gets no pose; while tracking is lost the frame goes to the
    relocalisation search instead (:mod:`dgslam.slam.recovery`);
-3. the coarse tracker (:class:`~dgslam.frontend.frontend.CoarseTracker`: the DROID-style front end, or the
+3. the coarse tracker (:class:`~dgslam.frontend.interface.CoarseTracker`: the DROID-style front end, or the
    constant-velocity model with ``frontend.enabled: false``) places it; a new keyframe stops after its first BA
    round for its motion mask (the depth warp over the last ``masks.window`` keyframes united with the prior; paper
    eqs. (5)-(7), :mod:`dgslam.slam.masking`), which its remaining rounds use (``complete_keyframe``);
@@ -37,7 +37,8 @@ import numpy as np
 import torch
 
 from dgslam.data.frame import Frame
-from dgslam.frontend.frontend import CoarseTracker, Frontend, KeyframeUpdate
+from dgslam.frontend.frontend import Frontend
+from dgslam.frontend.interface import CoarseTracker, KeyframeUpdate
 from dgslam.geometry.camera import Intrinsics
 from dgslam.mapping.keyframe import downscale_intrinsics
 from dgslam.masks.generator import MaskResult
