@@ -57,7 +57,8 @@ tree's outputs of the last check are in ``CACHE/work/[quick/]<run>/``.
 Compared per case: ``traj_est.txt`` and ``map.ply`` byte for byte (when they differ: the first differing line and
 the largest pose difference; the first differing byte and vertex), and every leaf of ``metrics.json`` exactly
 (numbers, flags, strings; a key only one side has is a difference) except those in ``IGNORED_METRICS`` (timing,
-speed, memory, host paths), and, for ``resume`` only, ``RESUME_IGNORED``. Output: a table (case | traj | map |
+speed, memory, host paths), in pipelined runs ``PIPELINED_IGNORED`` (the trace's Gaussian counts, a snapshot of the
+worker thread's progress), and for ``resume`` ``RESUME_IGNORED``. Output: a table (case | traj | map |
 metrics | ATE ref | ATE new | seconds ref / new), the differences under it; ``--json FILE`` writes it as JSON.
 Exit code 0 only when every case that ran is identical, 1 otherwise, 2 for a usage error (one line).
 """
@@ -100,6 +101,11 @@ IGNORED_METRICS = {
     "trace.*.1": "a trace point's loop seconds ([frames, loop_s, rss_mb, gaussians, keyframes]): speed",
     "trace.*.2": "a trace point's resident MiB: allocator and host",
     "sequence": "path of the input folder: where the data lies, not a result",
+}
+# ... and in a pipelined run (the default), where the mapping worker thread runs beside the loop
+PIPELINED_IGNORED = {
+    "trace.*.3": "a trace point's Gaussian count: the map size after the last mapping task the worker thread had "
+                 "finished when the loop wrote the point, which depends on scheduling (compared in sequential runs)",
 }
 RESUME_IGNORED = {
     "resumes": "how many times the run was resumed (an uninterrupted run has no such key)",
@@ -180,7 +186,7 @@ def compare_ply(a: Path, b: Path) -> dict:
         i = int(np.argmax(rows))
         col = int(np.argmax(raw_a[i] != raw_b[i]))
         out["first_vertex"] = i
-        out["first_property"] = next(name for name, (_, off) in dt.fields.items() if off <= col < off + dt[name].itemsize)
+        out["first_property"] = next(n for n, (t, off) in dt.fields.items() if off <= col < off + t.itemsize)
         va, vb = raw_a[rows].copy().view(dt).ravel(), raw_b[rows].copy().view(dt).ravel()
         worst = [np.nan_to_num(np.abs(va[p].astype(np.float64) - vb[p].astype(np.float64)), nan=np.inf).max()
                  for p in dt.names]
@@ -273,7 +279,7 @@ def describe(kind: str, c: dict) -> str:
         return s
     d = c["differences"]
     shown = "; ".join(f"{p}: {x!r} -> {y!r}" for p, x, y in d[:8])
-    hint = any(p.split(".")[-1].endswith(("_s", "_mb")) for p, _, _ in d)
+    hint = all(p.split(".")[-1].endswith(("_s", "_ms", "_mb", "fps")) for p, _, _ in d)  # only timing-like keys
     return (f"{len(d)} leaves differ: {shown}" + (" ..." if len(d) > 8 else "") +
             (" (a timing/memory key not in IGNORED_METRICS? add it there with its reason)" if hint else ""))
 
@@ -334,7 +340,8 @@ def cases(quick: bool, shared: Path = SHARED) -> list[Case]:
     if quick:
         w = RunSpec("walking_xyz", walk, TINY_SYNTH, Synthetic(walk, 40, SMALL_GEN))
         return [Case("walking_xyz", w),
-                Case("sequential", dataclasses.replace(w, name="sequential", overrides=w.overrides + ("slam.pipelined=false",))),
+                Case("sequential", dataclasses.replace(w, name="sequential",
+                                                       overrides=(*w.overrides, "slam.pipelined=false"))),
                 Case("crowd", RunSpec("crowd", crowd, TINY_SYNTH, Synthetic(crowd, 40, SMALL_GEN))),
                 Case("fr1_rpy", RunSpec("fr1_rpy", tum, (*REAL, *REAL_TINY, "data.end=40"), rpy)),
                 Case("faults", RunSpec("faults", fast, (*TINY_SYNTH, BLACKOUT), Synthetic(fast, 90, SMALL_GEN)),
@@ -525,7 +532,8 @@ def run_killed_and_resumed(spec: RunSpec, overrides: tuple[str, ...], out: Path,
     fresh(out)
     log, total = out.with_suffix(".log"), 0.0
     for i, stage in enumerate(("torn", "uncollected")):
-        rc, s, err = launch(ROOT, run_command(ROOT, spec.config, overrides, out, resume=i > 0, kill=(kill_at, stage)), log)
+        cmd = run_command(ROOT, spec.config, overrides, out, resume=i > 0, kill=(kill_at, stage))
+        rc, s, err = launch(ROOT, cmd, log)
         total += s
         if rc != -9 or not (out / "checkpoint" / "state.pkl").is_file():
             return RunResult(out, 1, total, error=f"the {stage} kill at commit {kill_at} did not happen (exit {rc}, "
@@ -579,7 +587,7 @@ class Check:
             r = RunResult(out, 0, old["seconds"], cached=True, metrics=read_metrics(out))
         else:
             if old and old.get("key") != key:
-                say(f"{spec.name}: the cached reference was made with other inputs or on another host; running it again")
+                say(f"{spec.name}: the cached reference was made with other inputs or on another host; running again")
             meta.unlink(missing_ok=True)
             if self.ref_tree is None:
                 self.ref_tree = make_ref_tree(self.sha)
@@ -596,7 +604,8 @@ class Check:
         """The working tree's run of ``spec`` (once per check)."""
         if ("new", spec.name) not in self.runs:
             say(f"{spec.name}: working-tree run ...")
-            self.runs["new", spec.name] = run_once(ROOT, spec, self.overrides(spec), self.sub(self.cache / "work", spec.name))
+            out = self.sub(self.cache / "work", spec.name)
+            self.runs["new", spec.name] = run_once(ROOT, spec, self.overrides(spec), out)
         return self.runs["new", spec.name]
 
     def close(self) -> None:
@@ -613,6 +622,13 @@ def say(msg: str) -> None:
 def ate(r: Optional[RunResult]) -> Optional[float]:
     v = (r.metrics if r is not None else {}).get("ate_rmse_m")
     return v if isinstance(v, (int, float)) else None
+
+
+def metric_ignores(case: Case, overrides: tuple[str, ...]) -> dict:
+    """The metrics.json patterns not compared for ``case`` run with ``overrides``."""
+    pipelined = not any(o.replace(" ", "") == "slam.pipelined=false" for o in overrides)
+    return {**IGNORED_METRICS, **(PIPELINED_IGNORED if pipelined else {}),
+            **(RESUME_IGNORED if case.kind == "resume" else {})}
 
 
 def faults_problem(m: dict) -> Optional[str]:
@@ -642,7 +658,7 @@ def check_case(chk: Check, case: Case) -> dict:
     if row["problems"]:
         row["status"] = "failed"
         return row
-    ignore = {**IGNORED_METRICS, **(RESUME_IGNORED if case.kind == "resume" else {})}
+    ignore = metric_ignores(case, chk.overrides(case.run))
     row["compare"] = compare_runs(ref.out, tested.out, ignore)
     if case.kind == "resume":
         row["compare_new"] = compare_runs(new.out, tested.out, ignore)
@@ -759,9 +775,10 @@ def main(argv=None) -> int:
           f"({time.perf_counter() - t0:.0f} s)")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"ref": sha, "ref_arg": args.ref, "tree": str(ROOT), "quick": args.quick,
-                                         "identical": identical, "ignored_metrics": IGNORED_METRICS,
-                                         "resume_ignored": RESUME_IGNORED, "rows": rows}, indent=1, default=str))
+        report = {"ref": sha, "ref_arg": args.ref, "tree": str(ROOT), "quick": args.quick, "identical": identical,
+                  "ignored_metrics": IGNORED_METRICS, "pipelined_ignored": PIPELINED_IGNORED,
+                  "resume_ignored": RESUME_IGNORED, "rows": rows}
+        args.json.write_text(json.dumps(report, indent=1, default=str))
     return 0 if identical else 1
 
 

@@ -97,6 +97,8 @@ def test_a_changed_metric_is_reported_and_ignored_keys_are_not(cs, tmp_path):
         other = _run_folder(tmp_path / f"new_{path}", {**METRICS, **change})
         m = cs.compare_runs(ref, other)["metrics"]
         assert not m["same"] and [d[0] for d in m["differences"]] == [path], (path, m)
+    new_timer = cs.compare_metrics(METRICS, {**METRICS, "render_s": 2.0})
+    assert "IGNORED_METRICS" in cs.describe("metrics", new_timer)  # a new timing key: the hint to list it
     extra = _run_folder(tmp_path / "extra", {**METRICS, "relocalisations": 1})
     m = cs.compare_runs(ref, extra)["metrics"]
     assert m["differences"] == [["relocalisations", "<missing>", 1]]
@@ -138,3 +140,12 @@ def test_quick_and_full_sets_have_the_same_cases(cs, tmp_path):
     with pytest.raises(ValueError, match="unknown nope"):
         cs.select(full, "crowd,nope")
     shutil.rmtree(tmp_path, ignore_errors=True)
+
+
+def test_trace_gaussians_ignored_only_in_pipelined_runs(cs, tmp_path):
+    ref = _run_folder(tmp_path / "ref", METRICS)
+    other = _run_folder(tmp_path / "new", {**METRICS, "trace": [[4, 0.295, 394.3, 0, 1], [8, 0.635, 395.2, 2909, 2]]})
+    case = cs.cases(True, tmp_path)[0]
+    assert cs.compare_runs(ref, other, cs.metric_ignores(case, ()))["metrics"]["same"]
+    m = cs.compare_runs(ref, other, cs.metric_ignores(case, ("slam.pipelined=false",)))["metrics"]
+    assert [d[0] for d in m["differences"]] == ["trace.1.3"]
