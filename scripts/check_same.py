@@ -40,7 +40,7 @@ Cases (``--cases``, comma-separated; default all):
   loses those frames and relocalises after them (checked: ``frames_lost`` >= 1 and ``relocalisations`` >= 1 in both
   trees' metrics, else the case fails, as it would not be testing recovery; walking_xyz's slow camera is tracked
   straight through a blackout, with no relocalisation);
-* ``resume``: ``walking_xyz`` killed and resumed twice on the working tree (``python -m dgslam.eval.resume_check
+* ``resume``: ``walking_xyz`` killed and resumed twice on the working tree (``python -m dgslam.cli.resume_check
   --kill-at-commit N --stage torn``, then ``--resume`` killed inside its N-th commit at ``--stage uncollected``, then
   ``--resume`` to the end), compared with the reference's uninterrupted ``walking_xyz`` and with the working tree's.
 
@@ -474,11 +474,13 @@ class RunResult:
 
 def run_command(tree: Path, config: str, overrides: tuple[str, ...], out: Path, resume: bool = False,
                 kill: Optional[tuple[int, str]] = None) -> list[str]:
-    """``tree``'s ``run_slam.py`` command line (``kill`` = (commit, stage): through ``dgslam.eval.resume_check``)."""
+    """``tree``'s ``run_slam.py`` command line (``kill`` = (commit, stage): through the tree's resume_check module,
+    ``dgslam.cli.resume_check``, or ``dgslam.eval.resume_check`` in trees before it moved)."""
     args = [config, *overrides, "--out", str(out), "--no-progress"] + (["--resume"] if resume else [])
     if kill is not None:
-        return [sys.executable, "-m", "dgslam.eval.resume_check", "--kill-at-commit", str(kill[0]),
-                "--stage", kill[1], *args]
+        module = "dgslam.cli.resume_check" if (tree / "dgslam" / "cli" / "resume_check.py").is_file() \
+            else "dgslam.eval.resume_check"
+        return [sys.executable, "-m", module, "--kill-at-commit", str(kill[0]), "--stage", kill[1], *args]
     return [sys.executable, str(tree / "scripts" / "run_slam.py"), *args]
 
 
