@@ -107,6 +107,12 @@ PIPELINED_IGNORED = {
     "trace.*.3": "a trace point's Gaussian count: the map size after the last mapping task the worker thread had "
                  "finished when the loop wrote the point, which depends on scheduling (compared in sequential runs)",
 }
+# keys the working tree no longer writes on purpose: (the value the reference always had there, why); such a key passes
+# only when it is missing on the working side and the reference holds exactly that value
+REMOVED_METRICS = {
+    "mapping.skipped": (0, "keyframes skipped by mapping.skip_novelty, removed in issue 29 (at its default, 0, it "
+                           "never skipped one: the count was always 0)"),
+}
 RESUME_IGNORED = {
     "resumes": "how many times the run was resumed (an uninterrupted run has no such key)",
     "resumed_at_frame": "where the last resume started (likewise)",
@@ -238,6 +244,9 @@ def compare_metrics(a: dict, b: dict, ignore=IGNORED_METRICS) -> dict:
         if ignored(p, ignore):
             continue
         x, y = fa.get(p, "<missing>"), fb.get(p, "<missing>")
+        removed = REMOVED_METRICS.get(".".join(str(q) for q in p))
+        if removed is not None and y == "<missing>" and _same_leaf(x, removed[0]):
+            continue
         if not _same_leaf(x, y):
             diffs.append([".".join(str(s) for s in p), x, y])
     return {"same": not diffs, "differences": diffs}
@@ -779,6 +788,7 @@ def main(argv=None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         report = {"ref": sha, "ref_arg": args.ref, "tree": str(ROOT), "quick": args.quick, "identical": identical,
                   "ignored_metrics": IGNORED_METRICS, "pipelined_ignored": PIPELINED_IGNORED,
+                  "removed_metrics": {k: v[1] for k, v in REMOVED_METRICS.items()},
                   "resume_ignored": RESUME_IGNORED, "rows": rows}
         args.json.write_text(json.dumps(report, indent=1, default=str))
     return 0 if identical else 1

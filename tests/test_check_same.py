@@ -149,3 +149,10 @@ def test_trace_gaussians_ignored_only_in_pipelined_runs(cs, tmp_path):
     assert cs.compare_runs(ref, other, cs.metric_ignores(case, ()))["metrics"]["same"]
     m = cs.compare_runs(ref, other, cs.metric_ignores(case, ("slam.pipelined=false",)))["metrics"]
     assert [d[0] for d in m["differences"]] == ["trace.1.3"]
+
+
+def test_a_removed_metric_passes_only_missing_and_at_its_documented_value(cs):
+    ref = {"mapping": {"skipped": 0, "iters": 5}}
+    assert cs.compare_metrics(ref, {"mapping": {"iters": 5}})["same"]
+    assert not cs.compare_metrics({"mapping": {"skipped": 1, "iters": 5}}, {"mapping": {"iters": 5}})["same"]
+    assert not cs.compare_metrics(ref, {"mapping": {"skipped": 1, "iters": 5}})["same"]

@@ -181,7 +181,8 @@ class MapSide:
 
     def state_dict(self) -> dict:
         return {"version": self.STATE_VERSION, "mapper": self.mapper.state_dict(), "infos": list(self.infos),
-                "depth_bias": self.depth_bias, "size": self.size, "mapping_s": self.mapping_s}
+                "depth_bias": self.depth_bias, "size": self.size, "mapping_s": self.mapping_s,
+                "wait_s": self.wait_s}
 
     def load_state_dict(self, state: dict) -> None:
         if state.get("version") != self.STATE_VERSION:
@@ -194,3 +195,4 @@ class MapSide:
         self.depth_bias = float(state["depth_bias"])
         self.size = int(state["size"])
         self.mapping_s = float(state["mapping_s"])
+        self.wait_s = float(state["wait_s"])

@@ -62,6 +62,19 @@ class LossLog:
         else:
             log.debug("frame %d has no pose: %s", f.index, why)
 
+    def tracked(self) -> None:
+        """The last frame got a pose (a later lost frame starts a new loss interval)."""
+        self.in_loss = False
+
+    def check_failed(self) -> None:
+        """A tracked pose failed its check (it is relocalised or lost next)."""
+        self.pose_check_failures += 1
+
+    def relocalised(self) -> None:
+        """Tracking was found again."""
+        self.lost = False
+        self.relocalisations += 1
+
     def summary(self, frames_skipped: int) -> dict:
         """``metrics.json``'s tracking-loss counts so far."""
         return {"frames_lost": len(self.frames_lost), "relocalisations": self.relocalisations,

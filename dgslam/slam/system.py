@@ -113,13 +113,13 @@ class DGSLAM:
                 return
             if self.losses.lost:
                 if self._relocalise(inp):
-                    self.losses.in_loss = False
+                    self.losses.tracked()
                 else:
                     self.losses.lose(inp, "not relocalised yet")
                 return
         self._track(inp)
         if self.trajectory.has(inp.index):  # the frame got a pose
-            self.losses.in_loss = False
+            self.losses.tracked()
 
     def _track(self, inp: FrameInput) -> None:
         tr, rc = self.coarse, self.cfg.recovery
@@ -189,7 +189,7 @@ class DGSLAM:
     def _lose_or_relocalise(self, inp: FrameInput, why: str) -> None:
         """A tracked pose failed a check: try to relocalise this very frame; else it is lost."""
         log.warning("frame %d (%s): %s; relocalising", inp.index, inp.frame.name, why)
-        self.losses.pose_check_failures += 1
+        self.losses.check_failed()
         if not self._relocalise(inp):
             self.losses.lose(inp, why)
 
@@ -208,8 +208,7 @@ class DGSLAM:
                                             view.depth_bias)
             if tracking.refined:
                 pose = tracking.pose_c2w
-        self.losses.lost = False
-        self.losses.relocalisations += 1
+        self.losses.relocalised()
         log.warning("relocalised at frame %d (%s) against keyframe %d: %d inlier matches, %s%s; tracking and mapping "
                     "resume", inp.index, inp.frame.name, match.keyframe, match.inliers, match.check,
                     ", refined against the map" if tracking is not None and tracking.refined else "")
@@ -333,8 +332,7 @@ class DGSLAM:
                 "keyframes": self.keyframes.state_dict(), "masks": self.masks.state_dict(),
                 "coarse": self.coarse.state_dict(), "recovery": self.recovery.state_dict(),
                 "losses": self.losses.state_dict(), "keyframes_made": self.keyframes_made,
-                "seconds": {"frontend": self.frontend_s, "finish": self.finish_s, "refiner": self.refiner.seconds,
-                            "mapping_wait": self.map.wait_s},
+                "refiner": self.refiner.state_dict(), "seconds": {"frontend": self.frontend_s, "finish": self.finish_s},
                 "rng": (torch.get_rng_state(), np.random.get_state())}
 
     def load_state_dict(self, state: dict) -> None:
@@ -349,9 +347,8 @@ class DGSLAM:
         self.recovery.load_state_dict(state["recovery"])
         self.losses.load_state_dict(state["losses"])
         self.keyframes_made = int(state["keyframes_made"])
-        s = state["seconds"]
-        self.frontend_s, self.finish_s, self.refiner.seconds = s["frontend"], s["finish"], s["refiner"]
-        self.map.wait_s = s["mapping_wait"]
+        self.refiner.load_state_dict(state["refiner"])
+        self.frontend_s, self.finish_s = state["seconds"]["frontend"], state["seconds"]["finish"]
         rng_torch, rng_np = state["rng"]
         torch.set_rng_state(rng_torch)
         np.random.set_state(rng_np)

@@ -55,6 +55,12 @@ class HybridRefiner:
         self.tracker = tracker
         self.seconds = 0.0
 
+    def state_dict(self) -> dict:
+        return {"seconds": self.seconds}  # it keeps nothing else between calls
+
+    def load_state_dict(self, state: dict) -> None:
+        self.seconds = float(state["seconds"])
+
     def fine(self, index: int, rgb: Tensor, depth: Tensor, static: Tensor, pose: Tensor, gmap: GaussianMap,
              exposure: tuple[float, float], depth_bias: float) -> tuple[TrackingResult, FinePixels | None]:
         """Fine tracking of frame ``index`` (run resolution: rgb ``[3, H, W]``, depth ``[H, W]``, static ``[H, W]``)
