@@ -143,6 +143,10 @@ class MapSide:
         self.wait()
         return self._view()
 
+    def current(self) -> MapView:
+        """The map as it is now, without waiting (the caller knows no task is running: the worker stopped)."""
+        return self._view()
+
     def _view(self) -> MapView:
         m = self.mapper
         exposure = m.exposure(m.order[-1]) if m.order else (0.0, 0.0)

@@ -136,7 +136,7 @@ class RunWriter:
         if slam is not None and slam.num_frames:
             t, P = slam.current_trajectory()
             self.write_trajectory(t, P)
-            view = slam.map_view()
+            view = slam.map_view(wait=False)  # stable: the caller synced, or stopped the worker
             if view.size:
                 view.gmap.export_ply(self.dir / "map.ply")
 

@@ -309,9 +309,10 @@ class DGSLAM:
         """Keyframe ``index``'s ``[H, W]`` bool motion mask (True = dynamic), None for a frame that is not one."""
         return self.keyframes.dynamic(index) if index in self.keyframes else None
 
-    def map_view(self) -> MapView:
-        """The map after every task submitted so far (waits for the worker)."""
-        return self.map.view()
+    def map_view(self, wait: bool = True) -> MapView:
+        """The map after every task submitted so far (waits for the worker); ``wait=False``: the map as it is, for a
+        caller that has made it stable itself (the worker stopped after a failure, or idle)."""
+        return self.map.view() if wait else self.map.current()
 
     def on_map(self, fn: Callable[[MapView], None], name: str) -> None:
         """Run ``fn(view)`` on the mapping worker after the tasks submitted so far (the viewer's copies)."""
