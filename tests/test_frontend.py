@@ -98,7 +98,7 @@ def test_static_mask_removes_corrupted_region():
     assert _max_err(unmasked, poses) > 5 * _max_err(masked, poses)
 
 
-def test_set_keyframe_pose_and_global_ba():
+def test_apply_pose_and_global_ba():
     poses = _trajectory(12)
     frames = _frames(poses)
     fe, _, est = _run(_cfg(global_ba=True, global_ba_rounds=2), OracleUpdate(poses), frames)

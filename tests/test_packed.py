@@ -54,20 +54,23 @@ def test_a_long_history_pickles_as_a_few_objects():
     assert _objects(packed.pack_tensor_dict(d)) < 100  # a stacked tensor and an index array, whatever the length
 
 
-def test_frontend_state_round_trips_through_a_pickle():
+def test_frontend_state_packs_its_histories_into_a_few_arrays():
+    """Frontend.state_dict(): the tracked frames and the anchors of a long run are a few arrays, and come back exact
+    and in order."""
     from dgslam.frontend.config import FrontendConfig
     from dgslam.frontend.frontend import Frontend
     from dgslam.frontend.trajectory_filler import Anchor
     from dgslam.geometry.camera import Intrinsics
 
-    fe = Frontend(FrontendConfig(), Intrinsics(fx=100.0, fy=100.0, cx=31.5, cy=23.5, width=64, height=48), torch.device("cpu"))
+    intr = Intrinsics(fx=100.0, fy=100.0, cx=31.5, cy=23.5, width=64, height=48)
+    fe = Frontend(FrontendConfig(), intr, torch.device("cpu"))
     g = torch.Generator().manual_seed(1)
-    fe.frames = list(range(0, 40, 2))
-    fe.pose_now = {f: torch.randn(4, 4, dtype=torch.float64, generator=g) for f in fe.frames}
+    fe.frames = list(range(0, 6000, 2))
     fe.anchors = {f: Anchor(f - 1, torch.randn(4, 4, dtype=torch.float64, generator=g)) for f in fe.frames[1:]}
-    back = pickle.loads(pickle.dumps(fe))
-    assert back.frames == fe.frames and list(back.pose_now) == list(fe.pose_now)
-    assert all(torch.equal(back.pose_now[f], fe.pose_now[f]) for f in fe.frames)
-    assert list(back.anchors) == list(fe.anchors)
+    state = fe.state_dict()
+    assert _objects(state) < 200  # whatever the length of the run
+    back = Frontend(FrontendConfig(), intr, torch.device("cpu"))
+    back.load_state_dict(pickle.loads(pickle.dumps(state)))
+    assert back.frames == fe.frames and list(back.anchors) == list(fe.anchors)
     assert all(back.anchors[f].keyframe == fe.anchors[f].keyframe and torch.equal(back.anchors[f].rel_cw, fe.anchors[f].rel_cw)
                for f in fe.anchors)

@@ -19,7 +19,7 @@ def _slam(flow_cost, map_cost):
     s.cfg.tracking.fusion = "evidence"
     s.cfg.tracking.fusion_steps = 4
     s.cfg.tracking.fusion_flow_tolerance = 0.1
-    s.frontend = SimpleNamespace(pose_cost=lambda idx, P: flow_cost(P))
+    s.frontend = SimpleNamespace(flow_cost=lambda idx, P: flow_cost(P))
     s.tracker = SimpleNamespace(cost=lambda gmap, P, exposure: map_cost(P))
     s.mapper = SimpleNamespace(gmap=None)
     s.timing = {"tracking": 0.0}

@@ -5,15 +5,14 @@ has h = H/8 by w = W/8 cells, cell k centred on full-resolution coordinate 8k + 
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Optional
+from typing import Optional
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-if TYPE_CHECKING:
-    from dgslam.data.frame import Frame
-    from dgslam.frontend.config import FrontendConfig
+from dgslam.data.frame import Frame
+from dgslam.frontend.config import FrontendConfig
 
 Tensor = torch.Tensor
 F64 = torch.float64
@@ -111,11 +110,11 @@ class CellGrid:
     """The front end's working frame (``H x W``, the frames' sides cut down to multiples of 8, right/bottom) and its
     ``h x w`` grid: what the front end takes from a frame and a mask."""
 
-    def __init__(self, H: int, W: int, cfg: "FrontendConfig", device: torch.device):
+    def __init__(self, H: int, W: int, cfg: FrontendConfig, device: torch.device):
         self.H, self.W, self.h, self.w = H, W, H // 8, W // 8
         self.cfg, self.device = cfg, device
 
-    def tensors(self, frame: "Frame") -> tuple[Tensor, Tensor]:
+    def tensors(self, frame: Frame) -> tuple[Tensor, Tensor]:
         """The frame's image [3, H, W] float32 in [0, 1] and depth [H, W] float32 metres on the device."""
         rgb, depth = np.asarray(frame.rgb), np.asarray(frame.depth)
         if rgb.ndim != 3 or rgb.shape[2] != 3 or depth.shape != rgb.shape[:2]:
@@ -135,6 +134,13 @@ class CellGrid:
         if m.shape[0] < self.H or m.shape[1] < self.W or m.ndim != 2:
             raise ValueError(f"frontend: static mask of frame {idx} has shape {tuple(m.shape)}, expected [{self.H}, {self.W}]")
         return mask_to_cells(m[: self.H, : self.W], self.cfg.mask_min_static, self.cfg.mask_erode_cells).to(F64)
+
+    def inputs(self, frame: Frame, static: Optional[Tensor]) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """The frame's image [3, H, W], depth [H, W], static cells [h, w] (``static [H, W]``, 1 static; None = all)
+        and (prior, init) inverse-depth cells [h, w]."""
+        image, depth = self.tensors(frame)
+        cells = self.static_cells(static, int(frame.index))
+        return (image, depth, cells, *self.disparity(depth))
 
     def disparity(self, depth: Tensor) -> tuple[Tensor, Tensor]:
         """(prior, init) float64 inverse-depth cells [h, w] of a depth [H, W] (:func:`depth_to_cell_disparity`)."""

@@ -33,7 +33,8 @@ from dgslam.frontend.factor_graph import EdgeData, FactorGraph
 from dgslam.frontend.keyframe_window import FrontendKeyframe, KeyframeWindow
 from dgslam.frontend.motion_filter import MotionFilter
 from dgslam.frontend.operators import UpdateOperator, make_update_operator
-from dgslam.frontend.trajectory_filler import TrajectoryFiller, anchor_of, pack_anchors, resolve_pose, unpack_anchors
+from dgslam.frontend.trajectory_filler import Anchor, TrajectoryFiller, anchor_of, resolve_pose
+from dgslam.frontend.trajectory_filler import pack_anchors, unpack_anchors
 from dgslam.frontend.window_ba import WindowBA
 from dgslam.geometry import se3
 from dgslam.geometry.camera import Intrinsics
@@ -102,7 +103,7 @@ class Frontend:
         self.window = KeyframeWindow(cfg.frontend_window, self.device)
         self.timings: dict[str, float] = defaultdict(float)  # seconds: flow, ba, other; frames
         self.ba = WindowBA(cfg, self.gintr, self.device, self.window, self.graph, self.timings)
-        self.anchors: dict = {}  # frame -> Anchor, for every frame that is not a keyframe
+        self.anchors: dict[int, Anchor] = {}  # every tracked frame that is not a keyframe -> its anchor
         self.frames: list[int] = []  # every tracked frame index, in order
         self._prev_cw: list[Tensor] = []  # the last two tracked poses (motion model)
         self._global_ba_done = False
@@ -153,9 +154,9 @@ class Frontend:
         """Finish the keyframe :meth:`track` returned with ``needs_mask``: ``static [H, W]`` (1 static; None = keep
         the one given to track) is its mask for the remaining ``iters1 - 1`` rounds, the redundancy check and the
         ``iters2`` rounds."""
-        if self._pending is None or self._pending != int(index):
-            raise RuntimeError(f"frontend: complete_keyframe({index}) but the keyframe waiting for its mask is "
-                               f"{self._pending}")
+        if self._pending != int(index):
+            waits = "no keyframe" if self._pending is None else f"keyframe {self._pending}"
+            raise RuntimeError(f"frontend: complete_keyframe({index}) but {waits} waits for its mask")
         t_start = time.perf_counter()
         flow0, ba0 = self.timings["flow"], self.timings["ba"]
         self._pending = None
@@ -304,13 +305,9 @@ class Frontend:
         self.timings["other"] += spent - (self.timings["flow"] - flow0) - (self.timings["ba"] - ba0)
 
     def _inputs(self, frame: Frame, static: Optional[Tensor]) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """The frame's image [3, H, W], depth [H, W], static cells and (prior, init) inverse depths [h, w]."""
-        idx = int(frame.index)
-        if self.frames and idx <= self.frames[-1]:
-            raise ValueError(f"frontend: frame index {idx} after {self.frames[-1]}; indices must increase")
-        image, depth = self.grid.tensors(frame)
-        mask_cells = self.grid.static_cells(static, idx)
-        return (image, depth, mask_cells, *self.grid.disparity(depth))
+        if self.frames and int(frame.index) <= self.frames[-1]:
+            raise ValueError(f"frontend: frame index {frame.index} after {self.frames[-1]}; indices must increase")
+        return self.grid.inputs(frame, static)
 
     def _predict_pose(self) -> Tensor:
         last = self._prev_cw[-1]
@@ -319,7 +316,9 @@ class Frontend:
         return last.clone()
 
     def _window_poses(self) -> dict[int, Tensor]:
-        return {k: torch.as_tensor(self.keyframe_pose(k)).to(F64).cpu() for k in self.keyframe_ids()}
+        ids = self.keyframe_ids()  # one transfer to the host for the window (each pose its own tensor there)
+        poses = torch.stack([self.keyframe_pose(k) for k in ids]).to(F64).cpu() if ids else []
+        return {k: P.clone() for k, P in zip(ids, poses)}
 
     def _finish(self, idx: int, pose_cw: Tensor, is_kf: bool, flow: float, dropped: tuple[int, ...] = ()) -> CoarseResult:
         pose_cw = se3.orthonormalize(pose_cw)

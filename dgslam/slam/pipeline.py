@@ -736,7 +736,7 @@ class DGSLAM:
                 log.info("trajectory filler: %d frames re-placed against their keyframes' final poses and masks", n)
             poses = torch.as_tensor(final).to(torch.float64).cpu().numpy()
             if poses.shape != (self.num_frames, 4, 4):
-                raise RuntimeError(f"the front end's finalize() gave {poses.shape}, expected ({self.num_frames}, 4, 4)")
+                raise RuntimeError(f"the front end's finish() gave {poses.shape}, expected ({self.num_frames}, 4, 4)")
         else:
             poses = torch.stack(self.online_poses).numpy()
         self._wait_for_map()
