@@ -2,6 +2,8 @@
 
 Pipeline, one sub-package per stage:
 data -> masks -> frontend -> gaussians/render -> tracking/mapping -> slam -> eval.
+Imports go down the layers of tests/test_layers.py (LAYERS, with the reasons): utils, geometry, config < data <
+masks < frontend < gaussians < render < mapping < tracking < eval < slam < sweep, train, viz < cli.
 """
 __version__ = "0.1.0"
 

@@ -12,6 +12,7 @@ all, grouped by file.
 from __future__ import annotations
 
 import ast
+import functools
 import sys
 from collections import defaultdict
 from dataclasses import dataclass
@@ -131,6 +132,7 @@ def _dgslam_module(name: str, modules: dict[str, Path]) -> str:
     return name
 
 
+@functools.lru_cache(maxsize=1)
 def collect_imports() -> tuple[dict[str, Path], list[Import], list[str]]:
     """Every import of every module, and the dgslam names that are no module's (stale imports after a move)."""
     modules = module_files()
