@@ -7,9 +7,13 @@ Usage::
                                  [--json FILE] [--set KEY=VALUE ...]
 
     python scripts/check_same.py HEAD --quick                  # the development loop: short clips, a few minutes
-    python scripts/check_same.py 76fa988                       # the full set (about 25 min on 2 cores when the
-                                                               # reference is not cached yet, half that when it is)
+    python scripts/check_same.py 76fa988                       # the full set
     python scripts/check_same.py 76fa988 --cases crowd,resume --json same.json
+
+Time on the project's 2-core machine while other jobs kept it loaded (load average 5-10; 21 Dec 2026): ``--quick``
+5 min with the reference to run, 2.2 min with it cached; the full set 42 min with the reference to run, 7 min of it
+generating the two 150-frame synthetic sequences (once: they stay in CACHE/data), and about 18 min with it cached
+(the working tree's runs only). fr1_rpy is the longest case (5-7 min a tree).
 
 The working tree is the checkout holding this script, uncommitted changes included. The reference tree is
 ``git archive REF_COMMIT`` unpacked into a temporary folder (removed at the end unless ``--keep``): unlike ``git
@@ -84,7 +88,7 @@ from typing import Optional, Union
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
-RUN_TIMEOUT_S = 3600.0  # one run; the longest full case takes about 5 min on 2 cores
+RUN_TIMEOUT_S = 3600.0  # seconds for one run; the longest (fr1_rpy) took 7 min on the loaded 2-core machine
 
 # metrics.json leaves not compared (dotted paths, ``*`` = any key or list index) and why
 IGNORED_METRICS = {
