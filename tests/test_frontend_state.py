@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from dgslam.frontend.cells import mask_to_cells
-from dgslam.frontend.frontend import STATE_VERSION, CoarseTracker, Frontend, KeyframeUpdate
+from dgslam.frontend.frontend import STATE_VERSION, Frontend
+from dgslam.frontend.interface import CoarseTracker, KeyframeUpdate
 from dgslam.frontend.operators import ClassicalUpdate, DroidUpdate
 from dgslam.frontend.network.droid_net import DroidNet, NetSize
 from frontend_scene import H, INTR, W, OracleUpdate, frames_of, small_cfg, track, trajectory
