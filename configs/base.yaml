@@ -61,7 +61,7 @@ masks:  # motion masks (dgslam.masks), paper 3.2
 frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
   enabled: true  # coarse tracking; false = constant-velocity initial poses
   weights: null  # path to droid.pth; null = the weight-free classical flow
-  classical:  # the weight-free flow operator (dgslam.frontend.classical)
+  classical:  # the weight-free flow operator (dgslam.frontend.operators.classical)
     preset: medium  # OpenCV DIS preset: ultrafast|fast|medium
     flow_scale: 1.0  # flow resolution relative to the working frame (8 * flow_scale must be an integer)
     motion_filter_scale: 0.5  # resolution of the motion-filter flow (mean_flow), relative to the working frame
@@ -115,7 +115,7 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
   refill: true  # re-place each non-keyframe against its keyframe's final pose and mask after the run (DROID-SLAM's trajectory filler); false = keep online
   filler_rounds: 1  # update + pose-only BA rounds placing a non-keyframe against its keyframe
   filler_ba_iters: 3  # Gauss-Newton steps per filler round
-  global_ba: false  # finalize() runs a BA over all keyframes before filling in the trajectory
+  global_ba: false  # at the end of the run, a BA over all keyframes before the trajectory filler
   global_ba_rounds: 4  # update+BA rounds of the global BA
   global_ba_thresh: 20.0  # 1/8-grid pixels; proximity edges of the global BA (DROID's backend_thresh on TUM)
   global_ba_radius: 2  # neighbour edges of the global BA

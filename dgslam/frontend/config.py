@@ -29,7 +29,7 @@ class ClassicalFlowConfig:
 class FrontendConfig:
     enabled: bool = True  # coarse tracking; false = constant-velocity initial poses
     weights: Optional[str] = None  # path to droid.pth; null = the weight-free classical flow
-    classical: ClassicalFlowConfig = field(default_factory=ClassicalFlowConfig)  # the weight-free flow operator (dgslam.frontend.classical)
+    classical: ClassicalFlowConfig = field(default_factory=ClassicalFlowConfig)  # the weight-free flow operator (dgslam.frontend.operators.classical)
     # --- motion filter and keyframes (DROID-SLAM's TUM settings as the start; its grid-pixel thresholds x 8 where in working-res px)
     filter_thresh: float = 12.0  # working-res pixels; a frame becomes a keyframe candidate when its mean flow to the last keyframe exceeds this
     filter_static: bool = True  # the motion filter's mean flow over the last keyframe's static cells only (movers admit no keyframes); false = every pixel (DROID)
@@ -72,7 +72,7 @@ class FrontendConfig:
     refill: bool = True  # re-place each non-keyframe against its keyframe's final pose and mask after the run (DROID-SLAM's trajectory filler); false = keep online
     filler_rounds: int = 1  # update + pose-only BA rounds placing a non-keyframe against its keyframe
     filler_ba_iters: int = 3  # Gauss-Newton steps per filler round
-    global_ba: bool = False  # finalize() runs a BA over all keyframes before filling in the trajectory
+    global_ba: bool = False  # at the end of the run, a BA over all keyframes before the trajectory filler
     global_ba_rounds: int = 4  # update+BA rounds of the global BA
     global_ba_thresh: float = 20.0  # 1/8-grid pixels; proximity edges of the global BA (DROID's backend_thresh on TUM)
     global_ba_radius: int = 2  # neighbour edges of the global BA

@@ -1,7 +1,7 @@
 """The mapping worker (``slam.pipelined``): every change to the map runs as a task, in submission order.
 
-The SLAM loop (:class:`dgslam.slam.pipeline.DGSLAM`) never touches the :class:`~dgslam.mapping.mapper.Mapper`
-directly: it submits tasks (map a keyframe, replace a keyframe's pose or static mask) and calls :meth:`wait` before
+The SLAM loop (:class:`dgslam.slam.system.DGSLAM`, through :mod:`dgslam.slam.map_side`) never touches the
+:class:`~dgslam.mapping.mapper.Mapper` directly: it submits tasks (map a keyframe, replace a keyframe's pose or static mask) and calls :meth:`wait` before
 anything reads the map (fine tracking, the exposure of the last keyframe, the end of the run). Tasks run one at a
 time in the order they were submitted, so the map goes through exactly the states of the sequential order and the
 result is identical; the only difference is *when*: pipelined, a background thread runs them while the caller goes on

@@ -18,7 +18,7 @@ Three checks, each with its thresholds in :class:`RecoveryConfig` (configs/base.
 While lost, every usable frame is matched against the mapped keyframes (:class:`Relocaliser`): the ``candidates``
 keyframes whose thumbnails look most like it, DIS optical flow from each to the frame, the flow's correspondences
 lifted to 3-D by both depths, a RANSAC rigid fit (``ransac_*``), the best fit confirmed by the consistency check
-and refined by fine tracking against the map's render. The pipeline (dgslam.slam.pipeline) then restarts the front
+and refined by fine tracking against the map's render. The loop (dgslam.slam.system) then restarts the front
 end from that pose; the frames in between get no pose.
 """
 from __future__ import annotations
