@@ -10,7 +10,6 @@ from __future__ import annotations
 import time
 import weakref
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable, Optional, Union
 
 import torch
@@ -103,7 +102,6 @@ class MapSide:
                  bias_of: FineTracker, spill_dir: Optional[str] = None):
         self.cfg = cfg
         self.mapper = Mapper(cfg.mapping, cfg.render, intr, device, spill_dir=spill_dir)
-        self.spill_dir = spill_dir
         self.bias_of = bias_of
         self.depth_bias = 0.0
         self.infos: list[KeyframeInfo] = []
@@ -192,9 +190,7 @@ class MapSide:
         if state.get("version") != self.STATE_VERSION:
             raise ValueError(f"map-side state of version {state.get('version')}; this dgslam reads version "
                              f"{self.STATE_VERSION}")
-        self.mapper.load_state_dict(state["mapper"])
-        if self.spill_dir is not None:  # spilled keyframe images are read from this run's folder
-            self.mapper.keyframes.folder = Path(self.spill_dir)
+        self.mapper.load_state_dict(state["mapper"])  # spilled images are read from its store's folder: this run's
         self.infos = list(state["infos"])
         self.depth_bias = float(state["depth_bias"])
         self.size = int(state["size"])
