@@ -6,6 +6,7 @@ Usage::
     python scripts/make_synthetic.py configs/synthetic/walking_xyz.yaml --out data/synthetic/walking_xyz seed=7 num_frames=60
 """
 import argparse
+import sys
 
 import dgslam  # noqa: F401  (first: it sets OMP_WAIT_POLICY before torch's OpenMP loads)
 import torch

@@ -20,7 +20,6 @@ import bisect
 import copy
 import time
 from collections import defaultdict
-from dataclasses import dataclass
 from typing import Callable, Iterable, Optional
 
 import numpy as np

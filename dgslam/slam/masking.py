@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Optional
 
 import torch
 
@@ -78,7 +77,3 @@ class MaskStage:
 
     def load_state_dict(self, state: dict) -> None:
         self.seconds = float(state["seconds"])
-
-    @staticmethod
-    def dynamic_fraction(dynamic: Optional[Tensor]) -> float:
-        return 0.0 if dynamic is None else float(dynamic.float().mean())
