@@ -190,20 +190,28 @@ def test_kill_at_random_instants_then_resume_equals_an_uninterrupted_run(sequenc
     assert not (ref / "checkpoint").exists()  # removed once the run is done
     out = tmp_path / "killed"
     kills = 0
-    # three kills (each run resumed from the last checkpoint), the second resume in the sequential order
-    for attempt in range(3):
+    # three kills (each run resumed from the last checkpoint), the second resume in the sequential order. A kill counts
+    # only where it left a checkpoint to resume from: one that lands after the run has finished and removed its
+    # checkpoint (while the process exits) interrupted nothing, so the first run is then started again, killed sooner.
+    attempt, restarts = 0, 0
+    while attempt < 3:
         mode = ["slam.pipelined=false"] if attempt == 2 else []
         proc = _cli(sequence_dir, out, *mode, resume=attempt > 0, popen=True)
         state = out / "checkpoint" / "state.pkl"
         if attempt == 0 and not _wait_for(state, proc):
             pytest.fail(f"no checkpoint appeared: {proc.communicate()}")
-        time.sleep(rng.uniform(0.0, 0.5 * ref_s))
+        time.sleep(rng.uniform(0.0, 0.5 * ref_s) / 2 ** restarts)
         if proc.poll() is None:
             proc.kill()
-            kills += 1
         proc.communicate()
-        if not state.is_file():  # finished before the kill
+        if not state.is_file():  # it had finished: nothing to resume
+            if attempt == 0 and restarts < 3:
+                restarts += 1
+                shutil.rmtree(out)
+                continue
             break
+        kills += 1
+        attempt += 1
     assert kills >= 1, f"seed {seed}: every run finished before its kill"
     if (out / "checkpoint" / "state.pkl").is_file():
         p = _cli(sequence_dir, out, resume=True)
