@@ -51,7 +51,7 @@ masks:  # motion masks (dgslam.masks), paper 3.2
   refresh_previous: true  # a new keyframe re-judges the last `window` keyframes as their later associated keyframe (masks only grow); false = final when made
   dilation: 0  # pixels; radius of the square dilation of the fused mask (full resolution)
   semantic:  # the semantic prior M_sg
-    provider: none  # semantic prior: none|auto|precomputed|synthetic|mediapipe; auto = precomputed if the folder exists, else mediapipe if set up, else none
+    provider: none  # semantic prior; auto = precomputed if its folder exists, else mediapipe if set up, else none
     folder: semantic_mask  # precomputed: folder of label maps, relative to the sequence folder (absolute paths are kept)
     format: binary  # precomputed: label ids per pixel (PNG 8/16-bit or .npy), or binary masks (> 127 = dynamic)
     dynamic_labels: [12]  # format=labels: label ids that are dynamic (ADE20K 0-based: person = 12)

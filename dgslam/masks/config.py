@@ -7,7 +7,7 @@ from typing import Literal
 
 @dataclass
 class SemanticConfig:
-    provider: Literal["none", "auto", "precomputed", "synthetic", "mediapipe"] = "none"  # semantic prior: none|auto|precomputed|synthetic|mediapipe; auto = precomputed if the folder exists, else mediapipe if set up, else none
+    provider: Literal["none", "auto", "precomputed", "synthetic", "mediapipe"] = "none"  # semantic prior; auto = precomputed if its folder exists, else mediapipe if set up, else none
     folder: str = "semantic_mask"  # precomputed: folder of label maps, relative to the sequence folder (absolute paths are kept)
     format: Literal["labels", "binary"] = "binary"  # precomputed: label ids per pixel (PNG 8/16-bit or .npy), or binary masks (> 127 = dynamic)
     dynamic_labels: list[int] = field(default_factory=lambda: [12])  # format=labels: label ids that are dynamic (ADE20K 0-based: person = 12)

@@ -52,7 +52,7 @@ class TrainDataConfig:
     max_gap: int = 3  # frames between consecutive clip frames, drawn in [1, max_gap] (with flow_max > 0: the farthest candidate)
     flow_min: float = 0.0  # with flow_max > 0: least mean induced flow (working-res px) between consecutive clip frames
     flow_max: float = 0.0  # most mean induced flow (working-res px) between consecutive clip frames; 0 = gap sampling
-    start_near_truth: float = 0.0  # fraction of clips whose poses start at the ground truth perturbed (start_noise_*) instead of all at frame 0's pose (no motion known): the front end's new edges start from nearly right poses
+    start_near_truth: float = 0.0  # fraction of clips whose poses start at the perturbed ground truth (start_noise_*), not all at frame 0's pose (no motion known)
     start_noise_m: float = 0.02  # metres; per-axis standard deviation of a near-truth start's translation error (frames after the first)
     start_noise_deg: float = 1.0  # degrees; per-axis standard deviation of a near-truth start's rotation error
     cache_dir: str = "~/.cache/dgslam"  # where generated sequences are kept

@@ -11,7 +11,7 @@ from typing import Literal
 
 @dataclass
 class SensorConfig:
-    profile: Literal["realistic", "ideal"] = "realistic"  # realistic = the hand-held Kinect v1 model (every key below marked [realistic]); ideal = generator 1.2's sensor (synchronised global-shutter snapshots, constant colour noise; the [realistic] keys are not used)
+    profile: Literal["realistic", "ideal"] = "realistic"  # realistic = the hand-held Kinect v1 model (the [realistic] keys); ideal = generator 1.2's synchronised global-shutter sensor
     width: int = 640  # image width, pixels; fr3 intrinsics are scaled from 640 x 480 (pixel-centre convention)
     height: int = 480  # image height, pixels
     fps: float = 30.0  # frame rate, Hz (colour timestamps and ground truth; depth frames have their own times under realistic)
@@ -30,7 +30,7 @@ class SensorConfig:
     # --- [realistic] colour timing: a colour timestamp (and its ground-truth pose) is the mid-exposure instant of the middle row
     exposure_ms: float = 12.0  # [realistic] exposure time of every row, ms (motion blur: sub-frame renders averaged in linear light); 0 = no blur
     readout_ms: float = 25.0  # [realistic] rolling shutter: time from the first row's exposure to the last row's, ms; 0 = global shutter
-    blur_step_px: float = 2.0  # [realistic] most image motion (pixels) between consecutive sub-frames or between the rows of one object time band; sets the sub-frame and band counts per frame (steps under about twice optics_blur_px do not show)
+    blur_step_px: float = 2.0  # [realistic] pixels: most image motion between sub-frames (or rows of one object time band); sets their counts per frame
     max_subframes: int = 16  # [realistic] cap on the sub-frames averaged per colour frame
     # --- [realistic] depth stream: Kinect v1 depth is modelled as a global-shutter snapshot at its own timestamp (no readout skew, no blur)
     depth_offset_ms: float = 8.0  # [realistic] depth frame time minus colour frame time, ms (the Kinect's unsynchronised streams)
@@ -52,8 +52,8 @@ class SensorConfig:
     disparity_focal_px: float = 580.0  # [realistic] IR camera focal length, pixels (disparity = focal * baseline / z)
     disparity_baseline: float = 0.075  # [realistic] projector-camera baseline, metres
     disparity_subpixel: int = 8  # [realistic] disparity steps per pixel (Kinect v1: 1/8 px), so the depth step is z^2 / (focal * baseline * subpixel)
-    projector_shadow: bool = True  # [realistic] no reading where the IR projector (disparity_baseline to the camera's left) is hidden: a band right of every near object, fx * baseline * (1/z_near - 1/z_far) pixels wide
-    depth_border: list[int] = field(default_factory=lambda: [15, 40, 48, 3])  # [realistic] pixels without depth at the left, top, right, bottom (Kinect v1 depth registered to colour; TUM fr1 measured), at 640 x 480 (scaled with the size)
+    projector_shadow: bool = True  # [realistic] no depth where the IR projector (disparity_baseline to the left) is hidden: a band right of near objects
+    depth_border: list[int] = field(default_factory=lambda: [15, 40, 48, 3])  # [realistic] pixels without depth at the left, top, right, bottom at 640 x 480 (scaled; TUM fr1 measured)
     flying_pixel_prob: float = 0.3  # [realistic] probability that a reading next to a depth edge mixes the near and far depths
     grazing_angle: list[float] = field(default_factory=lambda: [70.0, 85.0])  # [realistic] degrees between ray and surface normal: holes start at the first, every reading is lost at the second
     dark_return: float = 0.03  # [realistic] IR return (reflectance x cos(incidence) / z^2, z in metres) below which readings drop out (more often the darker)
