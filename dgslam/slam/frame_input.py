@@ -71,6 +71,11 @@ class FrameInput:
         """``[H, W]`` bool static mask from the semantic prior alone (None: no prior)."""
         return None if self.semantic is None else ~self.semantic
 
+    @property
+    def static_or_all(self) -> Tensor:
+        """``[H, W]`` bool static mask from the prior, every pixel static without one."""
+        return torch.ones_like(self.depth, dtype=torch.bool) if self.semantic is None else ~self.semantic
+
 
 class FrameInputs:
     """Turns :class:`Frame` records into :class:`FrameInput` (see the module docstring); owns the record of frames

@@ -147,8 +147,7 @@ class RecoveryController:
             for k in mapper.order:
                 if k not in self.thumbs:
                     self.thumbs[k] = thumbnail(mapper.keyframes[k].rgb, rc.thumbnail)
-            static = torch.ones_like(inp.depth, dtype=torch.bool) if inp.semantic is None else ~inp.semantic
-            r, d, s = downscale_images(inp.rgb, inp.depth, static, self.map_downscale)
+            r, d, s = downscale_images(inp.rgb, inp.depth, inp.static_or_all, self.map_downscale)
             best = None
             last_good = last_registered if (last_registered is not None and last_registered in mapper.keyframes) else None
             for k in self.relocaliser.rank(r, {q: self.thumbs[q] for q in mapper.order}, always=last_good):

@@ -133,11 +133,10 @@ class DGSLAM:
             self.keyframes.observe(coarse.window)
         self.frontend_s += time.perf_counter() - t0 - (self.masks.seconds - m0)
         pose = coarse.pose_c2w
-        if tr.checks_coarse_pose and rc.enabled and len(self.keyframes):
-            chk = self.recovery.check(inp, pose, self.keyframes)
-            if not self.recovery.passes(chk):
-                self.keyframes.observe(tr.undo_last())
-                self._lose_or_relocalise(inp, f"pose inconsistent with keyframe {self.keyframes.order[-1]} ({chk})")
+        if tr.checks_coarse_pose and rc.enabled:
+            why = self._inconsistent(inp, pose)
+            if why is not None:
+                self._reject(inp, why, undo=True)
                 return
         refined: Optional[Refined] = None
         if coarse.is_keyframe or tr.fine_every_frame:
@@ -149,15 +148,14 @@ class DGSLAM:
                                               view.exposure, view.depth_bias, tr.flow_cost)
                 frac = refined.tracking.reliable_fraction
                 if tr.checks_coarse_pose and rc.enabled and frac < rc.min_fine_reliable and len(self.keyframes):
-                    self.keyframes.observe(tr.undo_last())
-                    self._lose_or_relocalise(inp, f"fine tracking found {100 * frac:.1f} % of the image reliable "
-                                                  f"against the map (< recovery.min_fine_reliable)")
+                    self._reject(inp, f"fine tracking found {100 * frac:.1f} % of the image reliable against the map "
+                                      f"(< recovery.min_fine_reliable)", undo=True)
                     return
                 pose = refined.pose
         if not tr.checks_coarse_pose and rc.enabled:
-            chk = self.recovery.check(inp, pose, self.keyframes)
-            if not self.recovery.passes(chk):
-                self._lose_or_relocalise(inp, f"pose inconsistent with keyframe {self.keyframes.order[-1]} ({chk})")
+            why = self._inconsistent(inp, pose)
+            if why is not None:
+                self._reject(inp, why, undo=False)
                 return
         tr.commit(inp.index, pose)
         self.trajectory.commit(inp.index, inp.timestamp, pose)
@@ -186,6 +184,19 @@ class DGSLAM:
         self.map.submit_all(tasks)
 
     # ------------------------------------------------------------------ tracking loss
+    def _inconsistent(self, inp: FrameInput, pose: Tensor) -> Optional[str]:
+        """Why camera-to-world ``pose`` fails the check against the last keyframe (None: it passes, or there is
+        no keyframe yet)."""
+        chk = self.recovery.check(inp, pose, self.keyframes)
+        return None if self.recovery.passes(chk) else f"pose inconsistent with keyframe {self.keyframes.order[-1]} ({chk})"
+
+    def _reject(self, inp: FrameInput, why: str, undo: bool) -> None:
+        """A tracked pose failed a check: the frame is undone in the coarse tracker (``undo``), then relocalised
+        or lost."""
+        if undo:
+            self.keyframes.observe(self.coarse.undo_last())
+        self._lose_or_relocalise(inp, why)
+
     def _lose_or_relocalise(self, inp: FrameInput, why: str) -> None:
         """A tracked pose failed a check: try to relocalise this very frame; else it is lost."""
         log.warning("frame %d (%s): %s; relocalising", inp.index, inp.frame.name, why)
@@ -203,9 +214,8 @@ class DGSLAM:
             return False
         pose, tracking = match.pose, None
         if self.cfg.tracking.enabled:
-            static = torch.ones_like(inp.depth, dtype=torch.bool) if inp.semantic is None else ~inp.semantic
-            tracking, _ = self.refiner.fine(inp.index, inp.rgb, inp.depth, static, pose, view.gmap, view.exposure,
-                                            view.depth_bias)
+            tracking, _ = self.refiner.fine(inp.index, inp.rgb, inp.depth, inp.static_or_all, pose, view.gmap,
+                                            view.exposure, view.depth_bias)
             if tracking.refined:
                 pose = tracking.pose_c2w
         self.losses.relocalised()
