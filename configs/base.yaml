@@ -150,6 +150,23 @@ tracking:  # fine Gaussian tracking (dgslam.tracking), paper 3.3
   fusion: evidence  # evidence = coarse -> fine only as far as the keyframe's flow residual allows (fusion_flow_tolerance); fine = accepted fine pose wins (paper)
   fusion_steps: 4  # evidence: points tried on the geodesic coarse -> fine (t = 1, (n-1)/n, ..., 1/n; up to 2 renders each)
   fusion_flow_tolerance: 0.1  # evidence: the keyframe's weighted flow residual may rise by at most this fraction over its value at the coarse pose
+geometry:  # keyframes' point-to-plane alignment to the static scene's depth (dgslam.tracking.geometric)
+  model: none  # point-to-plane alignment of keyframes to: none; the last keyframes' static sensor depth; a TSDF of it (dgslam/mapping/tsdf.py); the Gaussian map's depth
+  keyframes: 2  # model keyframes: how many of the last keyframes (at most masks.window) the new one is aligned to
+  dof: translation  # translation = solve the translation only (the rotation stays the flow's and the map's); full = all six
+  iters: 10  # Gauss-Newton iterations (each re-associates projectively)
+  max_distance: 0.05  # metres; a point farther than this from its associated model vertex is left out
+  delta: 0.01  # metres; half-width of the Huber core of the point-to-plane residual
+  max_step: 0.05  # metres; no model normal across a step between neighbours longer than this (occlusion edges)
+  min_inliers: 0.2  # fewer associated points than this fraction of the pixels -> the pose before alignment is kept
+  tsdf:  # model tsdf: Open3D's voxel-block grid of the static scene
+    voxel_size: 0.0058  # metres (Open3D's example: 3 m / 512)
+    block_resolution: 16  # voxels per block side
+    block_count: 40000  # initial hash-map capacity in blocks (it grows when needed)
+    trunc_voxels: 8.0  # truncation distance in voxels
+    depth_max: 4.0  # metres; readings beyond are not integrated, rays not cast further
+    depth_min: 0.1  # metres; rays start here
+    weight_threshold: 3.0  # integrations a voxel needs before the ray cast sees it
 recovery:  # tracking loss: unusable frames, pose checks, relocalisation (dgslam.tracking.recovery)
   enabled: true  # detect tracking loss, pause tracking and mapping while lost, relocalise against mapped keyframes; false = track every frame
   min_valid_depth: 0.2  # a frame is usable only when at least this fraction of its pixels has valid depth

@@ -13,7 +13,7 @@ from dgslam.mapping.config import MappingConfig
 from dgslam.masks.config import MasksConfig
 from dgslam.render.config import RenderConfig
 from dgslam.slam.output_config import OutputConfig
-from dgslam.tracking.config import TrackingConfig
+from dgslam.tracking.config import GeometryConfig, TrackingConfig
 from dgslam.tracking.recovery import RecoveryConfig
 
 
@@ -34,6 +34,7 @@ class SLAMConfig:
     masks: MasksConfig = field(default_factory=MasksConfig)  # motion masks (dgslam.masks), paper 3.2
     frontend: FrontendConfig = field(default_factory=FrontendConfig)  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
     tracking: TrackingConfig = field(default_factory=TrackingConfig)  # fine Gaussian tracking (dgslam.tracking), paper 3.3
+    geometry: GeometryConfig = field(default_factory=GeometryConfig)  # keyframes' point-to-plane alignment to the static scene's depth (dgslam.tracking.geometric)
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)  # tracking loss: unusable frames, pose checks, relocalisation (dgslam.tracking.recovery)
     mapping: MappingConfig = field(default_factory=MappingConfig)  # map optimisation, adding, pruning (dgslam.mapping), paper 3.4
     render: RenderConfig = field(default_factory=RenderConfig)  # the rasterizer (dgslam.render)

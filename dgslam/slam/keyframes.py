@@ -67,6 +67,12 @@ class KeyframeRegistry:
         """``[(depth, pose, age), ...]`` of the mask window, oldest first (the depth warp's associated keyframes)."""
         return [(self.records[p].depth, self.pose(p), self.records[p].age) for p in self.recent()]
 
+    def depth_views(self, n: int) -> list[tuple[Tensor, Tensor, Tensor]]:
+        """``[(depth, static, pose), ...]`` of the last ``n`` keyframes of the mask window (oldest first): their
+        sensor depth, ``~dynamic`` and current pose (the geometric alignment's ``geometry.model: keyframes``)."""
+        return [(self.records[p].depth, ~self.records[p].dynamic, self.pose(p)) for p in self.recent()[-n:]
+                if n > 0 and self.records[p].depth is not None]
+
     def dynamic(self, index: int) -> Tensor:
         return self.records[index].dynamic
 

@@ -13,9 +13,9 @@ Per frame:
    eqs. (5)-(7), :mod:`dgslam.slam.masking`), which its remaining rounds use (``complete_keyframe``);
 4. the pose is checked against the last keyframe (recovery); a failure undoes the frame in the tracker and
    relocalises or loses it;
-5. keyframes (every frame without the front end): the hybrid pose optimisation (:mod:`dgslam.tracking.hybrid`:
-   fine tracking against the map, paper 3.3), whose accepted pose goes back into the tracker as a keyframe update
-   with the mask taken again at that pose;
+5. keyframes (every frame without the front end): the hybrid pose optimisation (:mod:`dgslam.tracking.hybrid`,
+   paper 3.3) and, with ``geometry.model``, the alignment to the static depth (:mod:`dgslam.tracking.geometric`); an
+   accepted pose goes back into the tracker as a keyframe update with the mask taken again at that pose;
 6. keyframes: the registry takes the keyframe (earlier masks re-judged with it, ``masks.refresh_previous``) and the
    map side gets its tasks: the window poses the BA moved, the grown masks, the keyframe to map
    (:mod:`dgslam.slam.map_side`, run in order by the mapping worker, ``slam.pipelined``).
@@ -53,6 +53,7 @@ from dgslam.slam.recovery import LossLog, RecoveryController
 from dgslam.slam.result import SLAMResult
 from dgslam.slam.trajectory import OnlineTrajectory
 from dgslam.tracking.fine import FineTracker, TrackingResult
+from dgslam.tracking.geometric import GeometricRefiner
 from dgslam.tracking.hybrid import HybridRefiner, Refined
 from dgslam.utils.threads import set_torch_threads, thread_plan
 
@@ -87,6 +88,7 @@ class DGSLAM:
         self.masks = MaskStage(cfg.masks, self.intr, device)
         fine = FineTracker(cfg.tracking, cfg.render, downscale_intrinsics(self.intr, cfg.tracking.downscale), device)
         self.refiner = HybridRefiner(cfg.tracking, fine)
+        self.geometry = GeometricRefiner(cfg.geometry, cfg.tracking, cfg.render, self.intr)
         self.map = MapSide(cfg, downscale_intrinsics(self.intr, cfg.mapping.downscale), device, self.threads.mapping,
                            fine, spill_dir)
         if cfg.frontend.enabled:
@@ -152,6 +154,11 @@ class DGSLAM:
                                       f"(< recovery.min_fine_reliable)", undo=True)
                     return
                 pose = refined.pose
+            if self.geometry.enabled:  # translation from depth (dgslam/tracking/geometric.py)
+                refined = self.geometry.refine(inp.index, inp.rgb, inp.depth, ~masks.fused, pose, refined,
+                                               *(() if view is None else (view.gmap, view.depth_bias)),
+                                               keyframes=self.keyframes.depth_views(self.cfg.geometry.keyframes))
+                pose = pose if refined is None else refined.pose
         if not tr.checks_coarse_pose and rc.enabled:
             why = self._inconsistent(inp, pose)
             if why is not None:
@@ -179,6 +186,7 @@ class DGSLAM:
             tasks.append(StaticTask(r.index, r.dynamic))
         self.keyframes_made += 1
         self.keyframes.add(LoopKeyframe(inp.index, pose, masks.fused, inp.depth, inp.grey, masks.age))
+        self.geometry.integrate(inp.depth, ~masks.fused, pose)
         tasks.append(MapKeyframeTask(inp.index, inp.timestamp, inp.rgb, inp.depth, masks.fused, pose, coarse,
                                      tracking))
         self.map.submit_all(tasks)
@@ -273,39 +281,29 @@ class DGSLAM:
         self.map.close(wait=wait)
 
     # ------------------------------------------------------------------ read-only views (outputs, viewer, tests)
-    @property
-    def num_frames(self) -> int:
-        return self.trajectory.num_frames
-
-    @property
-    def num_keyframes(self) -> int:
-        return len(self.keyframes)
+    num_frames = property(lambda self: self.trajectory.num_frames, doc="Frames on the trajectory so far.")
+    num_keyframes = property(lambda self: len(self.keyframes), doc="Keyframes registered.")
 
     @property
     def map_size(self) -> int:
         """Gaussians after the last finished mapping task (readable while the worker runs)."""
         return self.map.size
 
-    @property
-    def map_intr(self) -> Intrinsics:
-        return self.map.mapper.intr
-
-    @property
-    def lost(self) -> bool:
-        return self.losses.lost
+    map_intr = property(lambda self: self.map.mapper.intr, doc="Intrinsics of the map's resolution.")
+    lost = property(lambda self: self.losses.lost, doc="Tracking is lost (the last frames got no pose).")
 
     @property
     def timing(self) -> dict[str, float]:
         """Seconds per stage so far."""
-        return {"frontend": self.frontend_s + self.inputs.retime_s, "masks": self.masks.seconds,
-                "tracking": self.refiner.seconds + self.recovery.seconds, "mapping": self.map.mapping_s,
-                "finish": self.finish_s, "mapping_wait": self.map.wait_s}
+        tracking = self.refiner.seconds + self.recovery.seconds + self.geometry.seconds
+        return {"frontend": self.frontend_s + self.inputs.retime_s, "masks": self.masks.seconds, "tracking": tracking,
+                "mapping": self.map.mapping_s, "finish": self.finish_s, "mapping_wait": self.map.wait_s}
 
     def current_trajectory(self) -> tuple[np.ndarray, np.ndarray]:
         """(timestamps ``[n]``, poses ``[n, 4, 4]``) of the frames tracked so far, as known online."""
         return self.trajectory.current()
 
-    def has_pose(self, index: int) -> bool:
+    def has_pose(self, index: int) -> bool:  # noqa: D102
         return self.trajectory.has(index)
 
     def keyframe_poses(self) -> dict[int, Tensor]:
@@ -343,7 +341,8 @@ class DGSLAM:
                 "keyframes": self.keyframes.state_dict(), "masks": self.masks.state_dict(),
                 "coarse": self.coarse.state_dict(), "recovery": self.recovery.state_dict(),
                 "losses": self.losses.state_dict(), "keyframes_made": self.keyframes_made,
-                "refiner": self.refiner.state_dict(), "seconds": {"frontend": self.frontend_s, "finish": self.finish_s},
+                "refiner": self.refiner.state_dict(), "geometry": self.geometry.state_dict(),
+                "seconds": {"frontend": self.frontend_s, "finish": self.finish_s},
                 "rng": (torch.get_rng_state(), np.random.get_state())}
 
     def load_state_dict(self, state: dict) -> None:
@@ -359,6 +358,7 @@ class DGSLAM:
         self.losses.load_state_dict(state["losses"])
         self.keyframes_made = int(state["keyframes_made"])
         self.refiner.load_state_dict(state["refiner"])
+        self.geometry.load_state_dict(state["geometry"])
         self.frontend_s, self.finish_s = state["seconds"]["frontend"], state["seconds"]["finish"]
         rng_torch, rng_np = state["rng"]
         torch.set_rng_state(rng_torch)

@@ -1,8 +1,10 @@
 """Config of fine (Gaussian-splatting) camera tracking (section ``tracking``), paper section 3.3."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Union, Literal
+
+from dgslam.mapping.tsdf import TSDFConfig
 
 
 @dataclass
@@ -35,3 +37,16 @@ class TrackingConfig:
     fusion: Literal["fine", "evidence"] = "evidence"  # evidence = coarse -> fine only as far as the keyframe's flow residual allows (fusion_flow_tolerance); fine = accepted fine pose wins (paper)
     fusion_steps: int = 4  # evidence: points tried on the geodesic coarse -> fine (t = 1, (n-1)/n, ..., 1/n; up to 2 renders each)
     fusion_flow_tolerance: float = 0.1  # evidence: the keyframe's weighted flow residual may rise by at most this fraction over its value at the coarse pose
+
+
+@dataclass
+class GeometryConfig:
+    model: Literal["none", "keyframes", "tsdf", "gaussians"] = "none"  # point-to-plane alignment of keyframes to: none; the last keyframes' static sensor depth; a TSDF of it (dgslam/mapping/tsdf.py); the Gaussian map's depth
+    keyframes: int = 2  # model keyframes: how many of the last keyframes (at most masks.window) the new one is aligned to
+    dof: Literal["translation", "full"] = "translation"  # translation = solve the translation only (the rotation stays the flow's and the map's); full = all six
+    iters: int = 10  # Gauss-Newton iterations (each re-associates projectively)
+    max_distance: float = 0.05  # metres; a point farther than this from its associated model vertex is left out
+    delta: float = 0.01  # metres; half-width of the Huber core of the point-to-plane residual
+    max_step: float = 0.05  # metres; no model normal across a step between neighbours longer than this (occlusion edges)
+    min_inliers: float = 0.2  # fewer associated points than this fraction of the pixels -> the pose before alignment is kept
+    tsdf: TSDFConfig = field(default_factory=TSDFConfig)  # model tsdf: Open3D's voxel-block grid of the static scene
