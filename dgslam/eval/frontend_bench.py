@@ -1,12 +1,15 @@
-"""Coarse-tracking benchmark: this front end vs Open3D's frame-to-frame RGB-D odometry.
+"""Coarse-tracking benchmark: this front end vs Open3D's frame-to-frame RGB-D odometry and its dense SLAM.
 
 Used by ``scripts/bench_tracking.py``. Every method sees the same frames (loaded once, at the
-working resolution ``resize``); ATE is SE(3)-aligned RMSE from :func:`dgslam.eval.ate.ate`;
+working resolution ``resize``); ATE is SE(3)-aligned RMSE from :func:`dgslam.eval.ate.ate`, per-frame
+drift the median RPE over consecutive frames (:func:`dgslam.eval.rpe.consecutive_rpe_medians`);
 frames per second count tracking only (not loading).
 
 Open3D: ``compute_rgbd_odometry`` between consecutive frames (source = frame k, target = frame
 k-1, initialised with the previous relative motion), chained: ``T_wc[k] = T_wc[k-1] @ T_{k-1<-k}``;
 a failed registration repeats the previous relative motion.
+
+Open3D dense (``open3d_dense``): frame-to-model ICP against a raycast TSDF, :mod:`dgslam.eval.open3d_dense`.
 """
 from __future__ import annotations
 
@@ -24,6 +27,8 @@ from dgslam.data.cameras import TUM_CAMERAS, camera_from_name, parse_camera_arg
 from dgslam.data.frame import Frame
 from dgslam.data.tum import TUMSequence
 from dgslam.eval.ate import ate
+from dgslam.eval.open3d_dense import Open3DDenseConfig, track_dense
+from dgslam.eval.rpe import consecutive_rpe_medians
 from dgslam.eval.trajectory import Trajectory
 from dgslam.frontend.config import FrontendConfig
 from dgslam.frontend.frontend import Frontend
@@ -49,10 +54,13 @@ class Row:
     ms_ba: float = float("nan")
     ms_other: float = float("nan")
     keyframes: int = 0
+    rpe_rot_deg_median: float = float("nan")  # degrees, median RPE rotation over consecutive frames
+    rpe_trans_m_median: float = float("nan")  # metres, median RPE translation over consecutive frames
 
     def json(self) -> dict:
         return dict(method=self.method, sequence=self.sequence, masks=self.masks, ate_rmse_m=self.ate_rmse_m,
-                    fps=self.fps, frames=self.frames)
+                    fps=self.fps, frames=self.frames, rpe_rot_deg_median=self.rpe_rot_deg_median,
+                    rpe_trans_m_median=self.rpe_trans_m_median)
 
 
 def _read_masks(folder: Path, frames: list[Frame]) -> list[np.ndarray]:
@@ -99,6 +107,13 @@ def _ate(seq: LoadedSequence, poses: np.ndarray) -> float:
     return float(ate(seq.gt, est, align="se3").stats["rmse"])
 
 
+def _row(method: str, seq: LoadedSequence, masks: str, poses: np.ndarray, seconds: float, **extra) -> Row:
+    """A row scored against ``seq``'s ground truth: camera-to-world ``poses [N, 4, 4]`` tracked in ``seconds``."""
+    est = Trajectory(np.array([f.timestamp for f in seq.frames]), poses)
+    n = len(seq.frames)
+    return Row(method, seq.name, masks, _ate(seq, poses), n / seconds, n, **extra, **consecutive_rpe_medians(seq.gt, est))
+
+
 def track_sequence(seq: LoadedSequence, cfg: FrontendConfig, device: torch.device, use_masks: bool,
                    progress: bool = True) -> tuple[Frontend, np.ndarray, float]:
     """Run the front end over every frame (with the GT static masks when ``use_masks``) and finalize.
@@ -125,8 +140,8 @@ def run_frontend(seq: LoadedSequence, cfg: FrontendConfig, device: torch.device,
     n = len(seq.frames)
     tm = fe.timings
     fin = dt - (tm["flow"] + tm["ba"] + tm["other"])  # finalize (global BA, filler)
-    return Row("frontend", seq.name, "gt" if use_masks else "none", _ate(seq, poses), n / dt, n,
-               1000 * tm["flow"] / n, 1000 * tm["ba"] / n, 1000 * (tm["other"] + fin) / n, len(fe.all_keyframe_ids()))
+    return _row("frontend", seq, "gt" if use_masks else "none", poses, dt, ms_flow=1000 * tm["flow"] / n,
+                ms_ba=1000 * tm["ba"] / n, ms_other=1000 * (tm["other"] + fin) / n, keyframes=len(fe.all_keyframe_ids()))
 
 
 def run_open3d(seq: LoadedSequence, term: str, depth_max: float = 4.0, max_depth_diff: float = 0.07) -> Row:
@@ -157,20 +172,28 @@ def run_open3d(seq: LoadedSequence, term: str, depth_max: float = 4.0, max_depth
             rel = np.asarray(T)
         poses.append(poses[-1] @ rel)
         prev = cur
-    dt = time.perf_counter() - t0
-    n = len(seq.frames)
-    return Row(f"open3d_{term}", seq.name, "none", _ate(seq, np.stack(poses)), n / dt, n)
+    return _row(f"open3d_{term}", seq, "none", np.stack(poses), time.perf_counter() - t0)
+
+
+def run_open3d_dense(seq: LoadedSequence, cfg: Open3DDenseConfig, traj_path: Optional[Path] = None) -> Row:
+    """Open3D's dense RGB-D SLAM (frame-to-model ICP on a raycast TSDF); ``traj_path``: write its TUM trajectory."""
+    res = track_dense(seq.frames, cfg, traj_path)
+    if res.failed:
+        print(f"[open3d_dense] {seq.name}: ICP failed on {len(res.failed)} frames (previous motion repeated): "
+              f"{res.failed[:10]}", flush=True)
+    return _row("open3d_dense", seq, "none", res.poses, res.seconds)
 
 
 def format_rows(rows: list[Row]) -> str:
-    """Side-by-side table; ``vs o3d`` = ATE / the better Open3D ATE on the same sequence."""
+    """Side-by-side table; ``vs o3d`` = ATE / the better Open3D odometry ATE (colour or hybrid, not the dense SLAM)
+    on the same sequence; ``RPE deg`` / ``RPE mm``: median RPE over consecutive frames."""
     best = {}
     for r in rows:
-        if r.method.startswith("open3d"):
+        if r.method in ("open3d_color", "open3d_hybrid"):
             best[r.sequence] = min(best.get(r.sequence, float("inf")), r.ate_rmse_m)
     none_fe = {r.sequence: r.ate_rmse_m for r in rows if r.method == "frontend" and r.masks == "none"}
     head = (f"{'sequence':<24} {'method':<14} {'masks':<5} {'ATE cm':>8} {'vs o3d':>7} {'none/gt':>8} {'fps':>6} "
-            f"{'ms flow':>8} {'ms BA':>7} {'ms other':>8} {'KFs':>4} {'frames':>6}")
+            f"{'ms flow':>8} {'ms BA':>7} {'ms other':>8} {'KFs':>4} {'frames':>6} {'RPE deg':>8} {'RPE mm':>7}")
     lines = [head, "-" * len(head)]
     for r in rows:
         ratio = r.ate_rmse_m / best[r.sequence] if r.sequence in best and best[r.sequence] > 0 else float("nan")
@@ -183,6 +206,6 @@ def format_rows(rows: list[Row]) -> str:
             + f" {r.fps:6.2f} "
             + (f"{r.ms_flow:8.0f} {r.ms_ba:7.0f} {r.ms_other:8.0f} {r.keyframes:4d}" if r.method == "frontend"
                else f"{'':>8} {'':>7} {'':>8} {'':>4}")
-            + f" {r.frames:6d}"
+            + f" {r.frames:6d} {r.rpe_rot_deg_median:8.3f} {1000 * r.rpe_trans_m_median:7.2f}"
         )
     return "\n".join(lines)

@@ -128,3 +128,15 @@ def rpe(
     counts = dict(n_gt=m.n_gt, n_est=m.n_est, n_matched=len(P), n_gt_nonfinite=m.n_gt_nonfinite, n_est_nonfinite=m.n_est_nonfinite)
     return RPEResult(error_stats(te), error_stats(re), float(delta), delta_unit, all_pairs, align, s,
                      m.est.timestamps[j], te, re, counts)  # fmt: skip
+
+
+def consecutive_rpe_medians(gt: Trajectory, est: Trajectory, max_dt: float = 0.02) -> dict:
+    """Per-frame drift: the median RPE over every pair of consecutive matched poses (delta 1 frame, no alignment).
+
+    Returns ``{rpe_rot_deg_median: degrees, rpe_trans_m_median: metres}``.
+
+    Raises:
+        ValueError: fewer than two poses of ``est`` match ``gt`` within ``max_dt`` s.
+    """
+    r = rpe(gt, est, delta=1, delta_unit="frames", all_pairs=True, align="none", max_dt=max_dt)
+    return {"rpe_rot_deg_median": r.rot_stats["median"], "rpe_trans_m_median": r.trans_stats["median"]}

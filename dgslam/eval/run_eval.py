@@ -14,7 +14,7 @@ import trimesh
 from dgslam.eval.ate import ate
 from dgslam.eval.recon import first_pose_alignment, observed_points, recon_metrics
 from dgslam.eval.render_metrics import render_metrics
-from dgslam.eval.rpe import rpe
+from dgslam.eval.rpe import consecutive_rpe_medians, rpe
 from dgslam.eval.trajectory import Trajectory, read_trajectory, write_trajectory
 from dgslam.utils.io import atomic_path
 
@@ -55,12 +55,24 @@ def drift_metrics(gt, est, max_dt: float) -> dict:
             "rpe_pairs": int(len(r.trans_errors))}
 
 
+def frame_drift_metrics(gt, est, max_dt: float) -> dict:
+    """Per-frame drift: ``rpe_rot_deg_median`` (deg) and ``rpe_trans_m_median`` (m), the median RPE over consecutive
+    frame pairs; None without ground truth (``gt`` None) or with fewer than two matched poses."""
+    if gt is None:
+        return {"rpe_rot_deg_median": None, "rpe_trans_m_median": None}
+    try:
+        return consecutive_rpe_medians(gt, est, max_dt)
+    except ValueError:
+        return {"rpe_rot_deg_median": None, "rpe_trans_m_median": None}
+
+
 def evaluate_run(writer, seq) -> None:
     """ATE (ground truth), reconstruction (``static_points.ply``) and render metrics of a finished run folder
     (``writer``: its :class:`dgslam.slam.outputs.RunWriter`)."""
     out = writer.dir
     cfg = writer.cfg
     align = None
+    frame_drift = frame_drift_metrics(None, None, cfg.eval.max_dt)
     if seq.ground_truth is None and getattr(seq, "ground_truth_error", None):
         log.warning("ATE not computed: %s", seq.ground_truth_error)
         writer.write_metrics(ate_error=seq.ground_truth_error)
@@ -80,6 +92,8 @@ def evaluate_run(writer, seq) -> None:
                 log.warning("ATE not computed: %s", e)
                 writer.write_metrics(ate_error=str(e))
             writer.write_metrics(**drift_metrics(gt, est, cfg.eval.max_dt))
+            frame_drift = frame_drift_metrics(gt, est, cfg.eval.max_dt)
+    writer.write_metrics(**frame_drift)
     gt_geom = Path(seq.path) / RECON_GT_NAME
     if (out / "mesh.ply").is_file() and gt_geom.is_file() and align is not None:
         try:

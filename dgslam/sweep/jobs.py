@@ -104,12 +104,20 @@ def stage_ms(row: dict) -> str:
     return f"{ms['frontend']} / {ms['masks']} / {ms['tracking']} / {ms['mapping']} ({ms['mapping_wait']}) / {ms['finish']}"
 
 
+def rpe_median(row: dict) -> str:
+    """``deg / mm``: a row's median RPE over consecutive frames (``-`` without one)."""
+    r, t = row.get("rpe_rot_deg_median"), row.get("rpe_trans_m_median")
+    return "-" if r is None or t is None else f"{r:.3f} / {1000 * t:.2f}"
+
+
 def table(rows: list[dict]) -> str:
-    """Markdown table with, per sequence, each variant's ATE as a ratio to ``full``."""
+    """Markdown table with, per sequence, each variant's ATE as a ratio to ``full``; the last column the median RPE
+    over consecutive frames (rotation degrees / translation mm)."""
     full = {r["sequence"]: r["ate_rmse_m"] for r in rows if r["variant"] == "full"}
     head = ("| variant | sequence | frames | ATE RMSE (cm) | ATE / full | acc (cm) | comp (cm) | comp ratio (%) | "
-            "PSNR (dB) | fps | setup s | peak MB | kf | front / mask / fine / map (wait) / finish ms per frame |")
-    lines = [head, "|" + "---|" * 14]
+            "PSNR (dB) | fps | setup s | peak MB | kf | front / mask / fine / map (wait) / finish ms per frame | "
+            "RPE med deg / mm |")
+    lines = [head, "|" + "---|" * 15]
     for r in rows:
         f = full.get(r["sequence"])
         ratio = r["ate_rmse_m"] / f if (f and r["ate_rmse_m"] is not None) else None
@@ -118,6 +126,6 @@ def table(rows: list[dict]) -> str:
             f"{fmt(None if r['ate_rmse_m'] is None else r['ate_rmse_m'] * 100, '.2f')} | {fmt(ratio, '.2f')} | "
             f"{fmt(r['acc_cm'], '.2f')} | {fmt(r['comp_cm'], '.2f')} | {fmt(r['comp_ratio'], '.1f')} | "
             f"{fmt(r['psnr'], '.2f')} | {fmt(r['fps'], '.2f')} | {fmt(r.get('setup_s'), '.1f')} | {fmt(r['peak_mb'], '.0f')} | "
-            f"{fmt(r.get('keyframes'), 'd')} | {stage_ms(r)} |"
+            f"{fmt(r.get('keyframes'), 'd')} | {stage_ms(r)} | {rpe_median(r)} |"
         )
     return "\n".join(lines)

@@ -62,7 +62,8 @@ def row_from_run(task: Task, out: Path) -> dict:
     """A result row of ``task`` from its run folder (metrics fields None where the run wrote none)."""
     row = {"variant": task.variant, "sequence": task.sequence, "ate_rmse_m": None, "acc_cm": None, "comp_cm": None,
            "comp_ratio": None, "psnr": None, "fps": None, "setup_s": None, "peak_mb": None, "frames": None,
-           "threads": task.threads, "out": str(out), "command": " ".join(task.command()), "status": None}
+           "threads": task.threads, "out": str(out), "command": " ".join(task.command()), "status": None,
+           "rpe_rot_deg_median": None, "rpe_trans_m_median": None}
     mpath = out / "metrics.json"
     if mpath.is_file():
         try:
@@ -77,7 +78,8 @@ def row_from_run(task: Task, out: Path) -> dict:
                    timing_s=m.get("timing_s"), tracking=m.get("tracking"), frames_lost=m.get("frames_lost"),
                    relocalisations=m.get("relocalisations"), ate_sim3_rmse_m=m.get("ate_sim3_rmse_m"),
                    rpe_trans_m_per_s=m.get("rpe_trans_m_per_s"), rpe_rot_deg_per_s=m.get("rpe_rot_deg_per_s"),
-                   semantic_prior=m.get("semantic_prior"))
+                   semantic_prior=m.get("semantic_prior"), rpe_rot_deg_median=m.get("rpe_rot_deg_median"),
+                   rpe_trans_m_median=m.get("rpe_trans_m_median"))
     return row
 
 
