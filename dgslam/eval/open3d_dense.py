@@ -8,6 +8,9 @@ integrated at its new pose, and the model is raycast again from there for frame 
 
 Poses: camera-to-world ``[4, 4]``, the world being frame 0's camera. A failed registration (Open3D raises, or the
 transformation is not finite) repeats the previous relative motion and is counted.
+
+With more than one OpenMP thread the poses vary from run to run in the last digits (Open3D's parallel reductions;
+about 1 mm after ten frames of a synthetic room); with ``OMP_NUM_THREADS=1`` they repeat exactly.
 """
 from __future__ import annotations
 
