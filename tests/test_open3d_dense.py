@@ -185,3 +185,25 @@ def test_bench_slam_rows_carry_the_medians(tmp_path):
     row = row_from_run(task, tmp_path)
     assert row["rpe_rot_deg_median"] == 0.25 and row["rpe_trans_m_median"] == 0.004
     assert "0.250 / 4.00" in table([row])
+
+
+def test_metrics_json_gets_the_medians(tmp_path):
+    """evaluate_run writes the two medians into metrics.json: values with ground truth, None without."""
+    from types import SimpleNamespace
+
+    from dgslam.data.frame import GroundTruth
+    from dgslam.eval.run_eval import evaluate_run
+    from dgslam.eval.trajectory import write_trajectory
+
+    gt, est, angles, trans = random_pair(20, seed=2)
+    write_trajectory(tmp_path / "traj_est.txt", est)
+    got: dict = {}
+    writer = SimpleNamespace(dir=tmp_path, cfg=SimpleNamespace(eval=SimpleNamespace(align="se3", max_dt=0.02)),
+                             write_metrics=lambda **kw: got.update(kw))
+    evaluate_run(writer, SimpleNamespace(ground_truth=GroundTruth(gt.timestamps, gt.poses), path=tmp_path))
+    assert got["rpe_rot_deg_median"] == pytest.approx(np.median(angles), abs=1e-5)
+    assert got["rpe_trans_m_median"] == pytest.approx(np.median(trans), abs=1e-8)
+    assert "ate_rmse_m" in got and "rpe_trans_m_per_s" not in got  # 20 frames < 1 s: TUM's drift says rpe_error
+    got.clear()
+    evaluate_run(writer, SimpleNamespace(ground_truth=None, path=tmp_path))
+    assert got == {"rpe_rot_deg_median": None, "rpe_trans_m_median": None}
