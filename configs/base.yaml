@@ -9,6 +9,7 @@ data:  # dataset loading (dgslam.data)
   sequence: ''  # sequence folder, relative to root (absolute paths are kept)
   camera: ''  # tum/synthetic: fr1|fr2|fr3 or "FX,FY,CX,CY[,W,H]" (pixels); "" = from manifest.json or the sequence name
   undistort: true  # undistort colour (bilinear) and depth (nearest) by the camera's k1, k2, p1, p2, k3 where it has them (TUM fr1/fr2); false = use as pinhole
+  readout_ms: auto  # colour rolling shutter, ms from the first row's instant to the last's: rows rectified by the camera's rotation (dgslam/geometry/rolling_shutter.py); 0 = global shutter; auto = the sequence manifest's sensor value, else 0
   retime_depth: true  # move each depth image to its colour image's instant at constant camera velocity (dgslam.slam.retime); false = as if simultaneous
   start: 0  # first frame index (after association)
   end: -1  # one past the last frame index; -1 = to the end

@@ -57,6 +57,22 @@ BONN_T_M = np.array(
 MANIFEST = "manifest.json"
 
 
+def manifest_readout_ms(folder: Path) -> Optional[float]:
+    """The colour rolling shutter's readout (ms) of ``folder/manifest.json`` (key ``sensor.readout_ms``, written by the
+    synthetic generator for its realistic sensor), or None."""
+    p = Path(folder) / MANIFEST
+    try:
+        data = json.loads(p.read_text(encoding="utf-8")) if p.is_file() else None
+    except (OSError, json.JSONDecodeError) as e:
+        raise DatasetError(f"{p}: not readable JSON: {e}") from None
+    sensor = data.get("sensor") if isinstance(data, dict) else None
+    value = sensor.get("readout_ms") if isinstance(sensor, dict) and sensor.get("profile", "realistic") == "realistic" else None
+    try:
+        return None if value is None else float(value)
+    except (TypeError, ValueError):
+        raise DatasetError(f"{p}: key 'sensor.readout_ms' must be a number of ms; got {value!r}") from None
+
+
 def manifest_intrinsics(folder: Path) -> Optional[Intrinsics]:
     """Intrinsics from ``folder/manifest.json`` (key ``intrinsics``: fx, fy, cx, cy, width, height), or None."""
     p = Path(folder) / MANIFEST

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from dgslam.data.frame import Frame
+from dgslam.geometry import rolling_shutter
 from dgslam.geometry.camera import Intrinsics
 from dgslam.slam.retime import body_velocity, retime_depth
 from dgslam.slam.trajectory import OnlineTrajectory
@@ -83,15 +84,18 @@ class FrameInputs:
 
     Args:
         intr: the run's camera after the crop; use_semantic: ``masks.use_semantic``; semantic: the provider
-        (``mask(name, rgb, shape)``; None = only ``Frame.semantic``); retime: ``data.retime_depth``.
+        (``mask(name, rgb, shape)``; None = only ``Frame.semantic``); retime: ``data.retime_depth``; readout_s: the
+        colour rolling shutter's readout in seconds (``data.readout_ms`` resolved; 0 = global shutter).
     """
 
-    def __init__(self, intr: Intrinsics, device: torch.device, use_semantic: bool, semantic=None, retime: bool = True):
+    def __init__(self, intr: Intrinsics, device: torch.device, use_semantic: bool, semantic=None, retime: bool = True,
+                 readout_s: float = 0.0):
         self.intr = intr
         self.device = device
         self.use_semantic = use_semantic
         self.semantic = semantic
         self.retime = retime
+        self.readout_s = float(readout_s)
         self.skipped: list[int] = []  # frames dropped because their time stamp did not advance
         self._last_seen: Optional[tuple[int, float]] = None  # (index, time stamp) of the last frame accepted
         self.retime_s = 0.0  # seconds spent moving depth images (counted as front-end time)
@@ -147,18 +151,27 @@ class FrameInputs:
         return FrameInput(frame, rgb, depth, sem, rgb.mean(0))
 
     def _retime(self, frame: Frame, trajectory: OnlineTrajectory) -> Frame:
-        """``data.retime_depth``: the frame's depth moved to its colour instant (dgslam.slam.retime)."""
+        """``data.retime_depth``: the frame's depth moved to its colour instant (dgslam.slam.retime); with a rolling
+        shutter (``data.readout_ms``) its colour rows rectified to that instant (dgslam.geometry.rolling_shutter);
+        both at the camera's velocity from the last two tracked poses."""
         vel_from = trajectory.last_two()
-        if not self.retime or frame.depth_timestamp is None or vel_from is None:
+        if vel_from is None:
             return frame
         (t1, P1), (t2, P2) = vel_from
         if t2 <= t1:
             return frame
-        dt = float(frame.depth_timestamp) - float(frame.timestamp)
-        if abs(dt) < 1e-6:
+        dt = 0.0 if frame.depth_timestamp is None else float(frame.depth_timestamp) - float(frame.timestamp)
+        do_depth = self.retime and abs(dt) >= 1e-6
+        if not do_depth and self.readout_s == 0.0:
             return frame
         t0 = time.perf_counter()
         vel = body_velocity(P1, P2, t2 - t1)
-        depth = retime_depth(torch.from_numpy(np.ascontiguousarray(frame.depth)), self.intr, vel, dt).numpy()
+        if do_depth:
+            depth = retime_depth(torch.from_numpy(np.ascontiguousarray(frame.depth)), self.intr, vel, dt).numpy()
+            frame = dataclasses.replace(frame, depth=depth)
+        if self.readout_s > 0.0:
+            rgb = torch.from_numpy(np.ascontiguousarray(frame.rgb)).permute(2, 0, 1)
+            rgb = rolling_shutter.rectify(rgb, self.intr, vel[3:], self.readout_s).permute(1, 2, 0).numpy()
+            frame = dataclasses.replace(frame, rgb=np.ascontiguousarray(rgb))
         self.retime_s += time.perf_counter() - t0
-        return dataclasses.replace(frame, depth=depth)
+        return frame

@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 from dgslam.config import ConfigError, to_dict
 from dgslam.data import load_sequence
+from dgslam.data.tum import manifest_readout_ms
 from dgslam.eval.run_eval import evaluate_run
 from dgslam.masks.semantic import make_semantic_provider
 from dgslam.masks.semantic.aligned import FrameAlignedSemantic
@@ -107,6 +108,9 @@ def _run_locked(cfg: SLAMConfig, device: torch.device, progress: bool, sequence,
     t_setup = time.perf_counter()
     seq = load_sequence(cfg.data) if sequence is None else sequence
     setup = {"sequence_s": time.perf_counter() - t_setup}
+    readout_ms = cfg.data.readout_ms  # auto: the sequence's own rolling shutter (a synthetic manifest's), else none
+    if readout_ms == "auto":
+        readout_ms = (manifest_readout_ms(seq.path) if getattr(seq, "path", None) is not None else None) or 0.0
     writer = RunWriter(cfg.output.dir, cfg, resume=ck is not None)
     slam = None
     live = None
@@ -122,7 +126,7 @@ def _run_locked(cfg: SLAMConfig, device: torch.device, progress: bool, sequence,
         torch.manual_seed(cfg.seed)
         np.random.seed(cfg.seed % (2**32))
         slam = DGSLAM(cfg, seq.intrinsics, device, semantic, frontend_factory=frontend_factory,
-                      spill_dir=str(Path(cfg.output.dir) / SPILL_DIR))
+                      spill_dir=str(Path(cfg.output.dir) / SPILL_DIR), readout_ms=float(readout_ms))
         start, loop_before = 0, 0.0
         if ck is not None:
             slam.restore(ck.main, ck.worker, ck.store)
@@ -139,7 +143,7 @@ def _run_locked(cfg: SLAMConfig, device: torch.device, progress: bool, sequence,
         setup["kernel"] = warm_up_renderer(cfg, device)
         setup["kernel_s"] = time.perf_counter() - t1
         writer.write_metrics(sequence=str(seq.path), frames_total=len(seq), device=str(device),
-                             resolution=[slam.intr.width, slam.intr.height],
+                             resolution=[slam.intr.width, slam.intr.height], readout_ms=float(readout_ms),
                              map_resolution=[slam.map_intr.width, slam.map_intr.height],
                              setup_s=time.perf_counter() - t_setup, setup=setup,
                              threads={"pipelined": cfg.slam.pipelined, "tracking": slam.threads.tracking,

@@ -20,12 +20,10 @@ Per frame:
    map side gets its tasks: the window poses the BA moved, the grown masks, the keyframe to map
    (:mod:`dgslam.slam.map_side`, run in order by the mapping worker, ``slam.pipelined``).
 
-Each datum has one owner: the front end owns the poses and 1/8-grid state of its window's keyframes; the loop's
+Each datum has one owner: the front end the poses and 1/8-grid state of its window's keyframes; the loop's
 :class:`~dgslam.slam.keyframes.KeyframeRegistry` the full-resolution keyframe records; the map side the map, its
-keyframe copies, exposures and depth bias. Pipelined or sequential, the map goes through the same states: identical
-results. At the end (:meth:`DGSLAM.finish`) the tracker's final global BA and trajectory filler give every frame a
-pose. The frames carry no ground truth (the field does not exist), so nothing here can see it. Deterministic for a
-config and seed.
+keyframe copies, exposures and depth bias. Pipelined or sequential: identical results. :meth:`DGSLAM.finish` gives
+every frame a pose (the final global BA and filler). No ground truth reaches here. Deterministic for a config and seed.
 """
 from __future__ import annotations
 
@@ -73,16 +71,20 @@ class DGSLAM:
         semantic: a :class:`dgslam.masks.semantic.SemanticProvider` (None = no prior besides ``Frame.semantic``).
         frontend_factory: builds the coarse tracker (tests may pass a stub); default the project's Frontend.
         spill_dir: where keyframe images beyond ``mapping.keyframes_in_memory`` are kept (None: a temporary folder).
+        readout_ms: ``data.readout_ms`` resolved for the sequence (None: the config's; auto there means 0).
     """
 
     def __init__(self, cfg: SLAMConfig, intrinsics: Intrinsics, device: torch.device, semantic=None,
-                 frontend_factory: Optional[Callable] = None, spill_dir: Optional[str] = None):
+                 frontend_factory: Optional[Callable] = None, spill_dir: Optional[str] = None,
+                 readout_ms: Optional[float] = None):
         self.cfg = cfg
         self.device = device
         self.intr = cropped_intrinsics(intrinsics)
         # threads (dgslam/utils/threads.py): this thread tracks, the worker (or this thread, sequential) maps
         self.threads = thread_plan(cfg.slam.tracking_threads, cfg.slam.mapping_threads)
-        self.inputs = FrameInputs(self.intr, device, cfg.masks.use_semantic, semantic, cfg.data.retime_depth)
+        readout = cfg.data.readout_ms if readout_ms is None else readout_ms
+        self.inputs = FrameInputs(self.intr, device, cfg.masks.use_semantic, semantic, cfg.data.retime_depth,
+                                  0.0 if readout == "auto" else float(readout) / 1000.0)
         self.trajectory = OnlineTrajectory()
         self.keyframes = KeyframeRegistry(cfg.masks.window)
         self.masks = MaskStage(cfg.masks, self.intr, device)
@@ -310,8 +312,7 @@ class DGSLAM:
         """Keyframe index -> ``[4, 4]`` camera-to-world pose as last handed to the map."""
         return self.keyframes.settled_poses()
 
-    def keyframe_order(self) -> list[int]:
-        return list(self.keyframes.order)
+    keyframe_order = lambda self: list(self.keyframes.order)  # noqa: E731  (the keyframe indices in order)
 
     def dynamic_mask(self, index: int) -> Optional[Tensor]:
         """Keyframe ``index``'s ``[H, W]`` bool motion mask (True = dynamic), None for a frame that is not one."""
