@@ -117,6 +117,13 @@ REMOVED_METRICS = {
     "mapping.skipped": (0, "keyframes skipped by mapping.skip_novelty, removed in issue 29 (at its default, 0, it "
                            "never skipped one: the count was always 0)"),
 }
+# keys the working tree writes and the reference did not (new figures, not a changed result); such a key passes only
+# when it is missing on the reference side
+ADDED_METRICS = {
+    "rpe_trans_m_median": "median consecutive-frame translation error, added in issue 31",
+    "rpe_rot_deg_median": "median consecutive-frame rotation error, added in issue 31",
+    "readout_ms": "the rolling-shutter readout the run used (data.readout_ms resolved), added in issue 31",
+}
 RESUME_IGNORED = {
     "resumes": "how many times the run was resumed (an uninterrupted run has no such key)",
     "resumed_at_frame": "where the last resume started (likewise)",
@@ -250,6 +257,8 @@ def compare_metrics(a: dict, b: dict, ignore=IGNORED_METRICS) -> dict:
         x, y = fa.get(p, "<missing>"), fb.get(p, "<missing>")
         removed = REMOVED_METRICS.get(".".join(str(q) for q in p))
         if removed is not None and y == "<missing>" and _same_leaf(x, removed[0]):
+            continue
+        if x == "<missing>" and ".".join(str(q) for q in p) in ADDED_METRICS:
             continue
         if not _same_leaf(x, y):
             diffs.append([".".join(str(s) for s in p), x, y])
@@ -792,7 +801,7 @@ def main(argv=None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         report = {"ref": sha, "ref_arg": args.ref, "tree": str(ROOT), "quick": args.quick, "identical": identical,
                   "ignored_metrics": IGNORED_METRICS, "pipelined_ignored": PIPELINED_IGNORED,
-                  "removed_metrics": {k: v[1] for k, v in REMOVED_METRICS.items()},
+                  "removed_metrics": {k: v[1] for k, v in REMOVED_METRICS.items()}, "added_metrics": ADDED_METRICS,
                   "resume_ignored": RESUME_IGNORED, "rows": rows}
         args.json.write_text(json.dumps(report, indent=1, default=str))
     return 0 if identical else 1

@@ -156,3 +156,10 @@ def test_a_removed_metric_passes_only_missing_and_at_its_documented_value(cs):
     assert cs.compare_metrics(ref, {"mapping": {"iters": 5}})["same"]
     assert not cs.compare_metrics({"mapping": {"skipped": 1, "iters": 5}}, {"mapping": {"iters": 5}})["same"]
     assert not cs.compare_metrics(ref, {"mapping": {"skipped": 1, "iters": 5}})["same"]
+
+
+def test_an_added_metric_passes_only_missing_on_the_reference_side(cs):
+    ref = {"ate_rmse_m": 0.01}
+    assert cs.compare_metrics(ref, {"ate_rmse_m": 0.01, "rpe_trans_m_median": 0.004})["same"]
+    assert not cs.compare_metrics({**ref, "rpe_trans_m_median": 0.003}, {**ref, "rpe_trans_m_median": 0.004})["same"]
+    assert not cs.compare_metrics(ref, {**ref, "not_a_documented_addition": 1})["same"]
