@@ -1,7 +1,8 @@
 """Dense bundle adjustment: Schur solve = dense solve, convergence on known geometry, zero weights inert."""
 import torch
 
-from dgslam.frontend.ba import BAParams, ba_step, ba_step_dense, dense_ba
+from dgslam.frontend.ba import BAParams, ba_step, dense_ba
+from dgslam.frontend.ba_reference import ba_step_dense
 from dgslam.geometry import se3
 from dgslam.geometry.camera import Intrinsics
 from dgslam.geometry.projective import reproject
@@ -102,3 +103,48 @@ def test_motion_only_moves_only_free_poses():
                       BAParams(ep=1e-8), iters=6, motion_only=True)
     assert torch.equal(d1, disps)
     torch.testing.assert_close(G1, G, rtol=0, atol=1e-9)
+
+
+def _spd(gen, n, scale):
+    A = torch.randn(n, 6, 6, generator=gen, dtype=torch.float64)
+    return scale * (A @ A.transpose(1, 2) + 6 * torch.eye(6, dtype=torch.float64))
+
+
+def test_pose_prior_schur_step_equals_dense_solve():
+    G, disps, ii, jj, target, gen = _scene(3, seed=4)
+    fixed = torch.tensor([True, False, False])
+    G0, d0 = _perturb(G, disps, gen, fixed)
+    weight = torch.rand(target.shape, generator=gen, dtype=torch.float64)
+    prior_cw = se3.se3_exp(0.01 * torch.randn(3, 6, generator=gen, dtype=torch.float64)) @ G
+    info = _spd(gen, 3, 50.0)
+    info[1] = 0  # no prior on pose 1
+    params = BAParams(lm=1e-3, ep=0.05, disp_damping=1e-3, prior_weight=2.0)
+    a = ba_step(G0, d0, INTR, ii, jj, target, weight, fixed, params, disps, pose_prior=(prior_cw, info))
+    b = ba_step_dense(G0, d0, INTR, ii, jj, target, weight, fixed, params, disps, pose_prior=(prior_cw, info))
+    torch.testing.assert_close(a[0], b[0], rtol=1e-6, atol=1e-9)
+    torch.testing.assert_close(a[1], b[1], rtol=1e-6, atol=1e-9)
+    c = ba_step(G0, d0, INTR, ii, jj, target, weight, fixed, params, disps)
+    assert (a[0] - c[0]).abs().max() > 1e-6  # the prior changes the step
+
+
+def test_pose_prior_consistent_graph_does_not_move_and_strong_prior_holds():
+    G, disps, ii, jj, target, gen = _scene(4, seed=5)
+    fixed = torch.tensor([True, False, False, False])
+    weight = torch.ones_like(target)
+    params = BAParams(lm=1e-4, ep=1e-6, disp_damping=1e-8, prior_weight=1.0)
+    info = torch.eye(6, dtype=torch.float64).repeat(4, 1, 1) * 10.0
+    G1, d1 = dense_ba(G, disps, INTR, ii, jj, target, weight, fixed, params, iters=3, disp_prior=disps,
+                      pose_prior=(G.clone(), info))
+    torch.testing.assert_close(G1, G, atol=1e-10, rtol=0)  # flow, depth and priors all agree: nothing moves
+    # pose 2's prior 2 cm off its flow-consistent pose: with a weak prior the flow wins, with a strong one the prior
+    off = se3.se3_exp(torch.tensor([0.02, 0.0, 0.0, 0.0, 0.0, 0.0], dtype=torch.float64)) @ G[2]
+    prior_cw = G.clone()
+    prior_cw[2] = off
+    errs = {}
+    for strength in (1e-2, 1e9):
+        L = torch.zeros(4, 6, 6, dtype=torch.float64)
+        L[2] = strength * torch.eye(6, dtype=torch.float64)
+        G2, _ = dense_ba(G, disps, INTR, ii, jj, target, weight, fixed, params, iters=5, disp_prior=disps,
+                         pose_prior=(prior_cw, L))
+        errs[strength] = float(se3.se3_log(G2[2] @ se3.inverse(off)).norm())
+    assert errs[1e9] < 1e-4 < 0.015 < errs[1e-2]

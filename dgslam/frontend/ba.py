@@ -14,7 +14,7 @@ The normal equations ``[[B, E], [E^T, C]] [dx; dz] = [v; w]`` have a diagonal de
 complement: ``(B - E C^-1 E^T) dx = v - E C^-1 w`` (solved by Cholesky), then
 ``dz = C^-1 (w - E^T dx)``. LM damping ``ep + lm * diag(B)`` is added to the pose block B before
 the elimination (so one step is exactly the damped step of the full system, which the dense
-reference :func:`ba_step_dense` solves directly); DROID's learned damping eta, or the constant
+reference :func:`dgslam.frontend.ba_reference.ba_step_dense` solves directly); DROID's learned damping eta, or the constant
 ``disp_damping`` when the operator gives none, is added to C.
 
 Everything is vectorised: per-edge blocks are summed by :func:`_scatter_sum`; the Jacobians come in the planar
@@ -86,9 +86,12 @@ def assemble(
     params: BAParams,
     disp_prior: Optional[Tensor] = None,
     eta: Optional[Tensor] = None,
+    pose_prior: Optional[tuple[Tensor, Tensor]] = None,
 ) -> tuple[NormalEquations, Tensor, Tensor, Tensor, Tensor]:
     """Build the normal equations (no damping on B yet).
 
+    ``pose_prior``: ``(prior_cw [N, 4, 4], info [N, 6, 6])``, a Gaussian prior ``1/2 e^T info e`` on each pose with
+    ``e = log(G prior^-1)`` (the left error, linearised with an identity Jacobian; zero ``info`` = no prior).
     Returns (equations, free [P] pose indices, depth frames [K], fidx [N], kidx [N]).
     """
     N, h, w = disps.shape
@@ -121,6 +124,8 @@ def assemble(
     B = _scatter_sum(Hs[okp].reshape(-1, 36), pairs[okp], P * P).reshape(P, P, 6, 6)
     okv = torch.cat([fi >= 0, fj >= 0])
     v = _scatter_sum(torch.cat([vi, vj])[okv], torch.cat([fi, fj])[okv], P)
+    if pose_prior is not None and P:
+        B, v = _add_pose_prior(B, v, poses_cw, free, pose_prior)
 
     # depth diagonal and pose-depth blocks (the depth of an edge is its source frame's); sums over the 2 residual
     # rows of a cell are explicit adds of the two planes
@@ -155,6 +160,18 @@ def assemble(
         Eb = torch.zeros(0, 6, hw, dtype=dt, device=dev)
     eq = NormalEquations(B=B, v=v, C=C, w=wv, E=Eb, E_pose=uniq // max(K, 1), E_depth=uniq % max(K, 1))
     return eq, free, kframes, fidx, kidx
+
+
+def _add_pose_prior(B: Tensor, v: Tensor, poses_cw: Tensor, free: Tensor, pose_prior: tuple[Tensor, Tensor]
+                    ) -> tuple[Tensor, Tensor]:
+    """``B [P, P, 6, 6]`` and ``v [P, 6]`` with the pose prior of :func:`assemble` added on the free poses."""
+    prior_cw, info = pose_prior
+    L = info[free].to(B.dtype)  # [P, 6, 6]
+    e = se3.se3_log(poses_cw[free] @ se3.inverse(prior_cw[free].to(poses_cw.dtype)))  # [P, 6]
+    k = torch.arange(free.numel(), device=B.device)
+    B = B.clone()
+    B[k, k] += L
+    return B, v - (L @ e[..., None])[..., 0]
 
 
 def _scatter_sum(values: Tensor, index: Tensor, n: int, out: Optional[Tensor] = None) -> Tensor:
@@ -257,10 +274,12 @@ def ba_step(
     disp_prior: Optional[Tensor] = None,
     eta: Optional[Tensor] = None,
     motion_only: bool = False,
+    pose_prior: Optional[tuple[Tensor, Tensor]] = None,
 ) -> tuple[Tensor, Tensor]:
     """One damped Gauss-Newton step: returns (dxi [N, 6] left twists, 0 for fixed poses; dd [N, h, w])."""
     N, h, w = disps.shape
-    eq, free, kframes, _, _ = assemble(poses_cw, disps, intr, ii, jj, target, weight, fixed, params, disp_prior, eta)
+    eq, free, kframes, _, _ = assemble(poses_cw, disps, intr, ii, jj, target, weight, fixed, params, disp_prior, eta,
+                                       pose_prior)
     dx, dz = schur_solve(eq, params.lm, params.ep, motion_only)
     dxi = torch.zeros(N, 6, dtype=disps.dtype, device=disps.device)
     dxi[free] = dx
@@ -289,6 +308,7 @@ def dense_ba(
     disp_prior: Optional[Tensor] = None,
     eta: Optional[Tensor] = None,
     motion_only: bool = False,
+    pose_prior: Optional[tuple[Tensor, Tensor]] = None,
 ) -> tuple[Tensor, Tensor]:
     """``iters`` Gauss-Newton steps of the dense BA.
 
@@ -304,72 +324,12 @@ def dense_ba(
         disp_prior: [N, h, w] sensor inverse depth (1/m, 0 = none) for the RGB-D prior.
         eta: [N, h, w] extra inverse-depth damping (DROID's), or None.
         motion_only: optimise poses only.
+        pose_prior: ``(prior_cw [N, 4, 4], info [N, 6, 6])`` Gaussian priors on the poses (:func:`assemble`).
     Returns:
         (poses_cw [N, 4, 4], disps [N, h, w])
     """
     for _ in range(iters):
-        dxi, dd = ba_step(poses_cw, disps, intr, ii, jj, target, weight, fixed, params, disp_prior, eta, motion_only)
+        dxi, dd = ba_step(poses_cw, disps, intr, ii, jj, target, weight, fixed, params, disp_prior, eta, motion_only,
+                          pose_prior)
         poses_cw, disps = apply_step(poses_cw, disps, dxi, dd, params.min_disp)
     return poses_cw, disps
-
-
-# ----------------------------------------------------------------------------- slow reference
-def ba_step_dense(
-    poses_cw: Tensor,
-    disps: Tensor,
-    intr: Intrinsics,
-    ii: Tensor,
-    jj: Tensor,
-    target: Tensor,
-    weight: Tensor,
-    fixed: Tensor,
-    params: BAParams,
-    disp_prior: Optional[Tensor] = None,
-    eta: Optional[Tensor] = None,
-) -> tuple[Tensor, Tensor]:
-    """Slow, obviously-correct twin of :func:`ba_step`: Jacobian by autograd, full dense solve.
-
-    Same damping (pose diagonal ``ep + lm * diag``, depth diagonal ``disp_damping + eta``).
-    Only for small problems (tests).
-    """
-    N, h, w = disps.shape
-    dt = disps.dtype
-    free = torch.nonzero(~fixed).flatten()
-    kframes = torch.unique(ii)
-    P, K = free.numel(), kframes.numel()
-
-    def residuals(x: Tensor) -> Tensor:
-        xi = torch.zeros(N, 6, dtype=dt)
-        xi = xi.index_put((free,), x[: 6 * P].reshape(P, 6))
-        dz = torch.zeros(N, h * w, dtype=dt).index_put((kframes,), x[6 * P :].reshape(K, h * w))
-        G = se3.se3_exp(xi) @ poses_cw
-        d = disps + dz.reshape(N, h, w)
-        rep = reproject(G, d, intr, ii, jj, min_depth=params.min_depth)
-        return (target.to(dt) - rep.coords).reshape(-1)
-
-    x0 = torch.zeros(6 * P + K * h * w, dtype=dt)
-    J = -torch.autograd.functional.jacobian(residuals, x0, vectorize=True)  # d coords / dx
-    r = residuals(x0)
-    rep = reproject(poses_cw, disps, intr, ii, jj, min_depth=params.min_depth)
-    Wd = (weight.to(dt) * rep.valid[..., None].to(dt)).reshape(-1)
-    H = J.T @ (Wd[:, None] * J)
-    g = J.T @ (Wd * r)
-    nd = K * h * w
-    pose_diag = torch.arange(6 * P)
-    H[pose_diag, pose_diag] += params.ep + params.lm * H[pose_diag, pose_diag]
-    dd = torch.arange(6 * P, 6 * P + nd)
-    extra = torch.full((nd,), params.disp_damping, dtype=dt)
-    if eta is not None:
-        extra = extra + eta[kframes].reshape(-1).to(dt)
-    if disp_prior is not None and params.prior_weight > 0:
-        pr = disp_prior[kframes].reshape(-1).to(dt)
-        has = (pr > 0).to(dt) * params.prior_weight
-        extra = extra + has
-        g[dd] += has * (pr - disps[kframes].reshape(-1))
-    H[dd, dd] += extra
-    x = torch.linalg.solve(H, g)
-    dxi = torch.zeros(N, 6, dtype=dt)
-    dxi[free] = x[: 6 * P].reshape(P, 6)
-    ddisp = torch.zeros(N, h * w, dtype=dt)
-    ddisp[kframes] = x[6 * P :].reshape(K, h * w)
-    return dxi, ddisp.reshape(N, h, w)

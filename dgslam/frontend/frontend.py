@@ -138,6 +138,8 @@ class Frontend:
         kf = self.window[update.index]
         if update.pose_c2w is not None:
             kf.pose_cw = se3.inverse(update.pose_c2w.to(F64).to(self.device))
+            if update.prior_info is not None:
+                kf.prior_cw, kf.prior_info = kf.pose_cw.clone(), update.prior_info.to(F64).to(self.device)
         if update.static is not None:
             kf.mask = self.grid.static_cells(update.static, update.index)
 

@@ -37,6 +37,7 @@ class KeyframeUpdate:
     index: int
     pose_c2w: Optional[Tensor] = None  # [4, 4] the keyframe's new camera-to-world pose
     static: Optional[Tensor] = None  # [H, W] its static mask (1 static)
+    prior_info: Optional[Tensor] = None  # [6, 6] with pose_c2w: that pose becomes a prior of every later BA with this information on the left twist of the world-to-camera pose (BA units)
 
 
 @runtime_checkable

@@ -26,6 +26,8 @@ class FrontendKeyframe:
     disp_sens: Tensor  # [h, w] float64 sensor inverse depth (0 = none)
     mask: Tensor  # [h, w] float64 static cell weights (1 static)
     eta: Optional[Tensor] = None  # [h, w] DROID damping from the last update
+    prior_cw: Optional[Tensor] = None  # [4, 4] a pose prior from outside (the map's geometric alignment), world-to-camera
+    prior_info: Optional[Tensor] = None  # [6, 6] its information on the left twist of pose_cw (BA units: grid px^2)
 
 
 class KeyframeWindow:
@@ -89,6 +91,17 @@ class KeyframeWindow:
             pos,
         )
 
+    def pose_prior(self, frames: list[int]) -> Optional[tuple[Tensor, Tensor]]:
+        """``(prior_cw [N, 4, 4], info [N, 6, 6])`` of keyframes ``frames`` for the BA (zero information where a
+        keyframe has none); None when none has one."""
+        ks = [self.kf[f] for f in frames]
+        if all(k.prior_info is None for k in ks):
+            return None
+        eye = torch.eye(4, dtype=torch.float64, device=self.device)
+        zero = torch.zeros(6, 6, dtype=torch.float64, device=self.device)
+        return (torch.stack([eye if k.prior_cw is None else k.prior_cw for k in ks]),
+                torch.stack([zero if k.prior_info is None else k.prior_info for k in ks]))
+
     def distance(self, src: list[int], dst: list[int], gintr: Intrinsics, beta: float, min_depth: float) -> Tensor:
         """[len(src)] flow distance (1/8-grid px, :func:`dgslam.geometry.projective.frame_distance`) of each
         keyframe pair (src[k] -> dst[k])."""
@@ -99,11 +112,12 @@ class KeyframeWindow:
         return frame_distance(poses, disps, gintr, ii, jj, beta, min_depth)
 
     def state_dict(self) -> dict:
-        """Plain data: ``order``, per keyframe (in that order) its ``pose_cw, disp, disp_sens, mask, eta``,
-        ``pinned`` and ``in_op`` (sorted lists)."""
+        """Plain data: ``order``, per keyframe (in that order) its ``pose_cw, disp, disp_sens, mask, eta, prior_cw,
+        prior_info``, ``pinned`` and ``in_op`` (sorted lists)."""
         return {"order": list(self.order),
                 "keyframes": [{"pose_cw": k.pose_cw, "disp": k.disp, "disp_sens": k.disp_sens, "mask": k.mask,
-                               "eta": k.eta} for k in (self.kf[f] for f in self.order)],
+                               "eta": k.eta, "prior_cw": k.prior_cw, "prior_info": k.prior_info}
+                              for k in (self.kf[f] for f in self.order)],
                 "pinned": sorted(self.pinned), "in_op": sorted(self.in_op)}
 
     def load_state_dict(self, state: dict) -> None:

@@ -124,7 +124,7 @@ class WindowBA:
             return
         tb = time.perf_counter()
         poses, disps = dense_ba(poses, disps, self.gintr, bi, bj, target, weight, fixed, self.params,
-                                iters=cfg.ba_iters, disp_prior=prior, eta=eta)
+                                iters=cfg.ba_iters, disp_prior=prior, eta=eta, pose_prior=win_kf.pose_prior(frames))
         self.timings["ba"] += time.perf_counter() - tb
         for f, k in pos.items():
             win_kf.kf[f].pose_cw = poses[k]

@@ -24,7 +24,7 @@ from typing import Literal, Sequence
 
 import torch
 
-from dgslam.geometry.camera import Intrinsics
+from dgslam.geometry.camera import Intrinsics, backproject
 from dgslam.geometry.se3 import inverse, orthonormalize, se3_exp
 
 Tensor = torch.Tensor
@@ -46,7 +46,8 @@ class ModelView:
 class Alignment:
     """Outcome of :func:`align`: camera-to-world ``pose [4, 4]`` float64; ``iters`` run; ``inliers``: the fraction of
     the frame's pixels associated at the end; ``rmse``: metres, point-to-plane RMS over them; ``start_rmse`` at the
-    starting pose; ``hessian [k, k]``: the last Gauss-Newton ``J^T W J`` (k = 3 or 6), per point."""
+    starting pose; ``hessian [k, k]``: the last Gauss-Newton ``J^T W J`` (k = 3 or 6), per point; ``points``: the
+    associations it was taken over."""
 
     pose: Tensor
     iters: int
@@ -54,14 +55,7 @@ class Alignment:
     rmse: float
     start_rmse: float
     hessian: Tensor
-
-
-def backproject(depth: Tensor, intr: Intrinsics) -> Tensor:
-    """``depth [h, w]`` (metres along z) -> camera-frame points ``[h, w, 3]``."""
-    h, w = depth.shape
-    v, u = torch.meshgrid(torch.arange(h, dtype=depth.dtype, device=depth.device),
-                          torch.arange(w, dtype=depth.dtype, device=depth.device), indexing="ij")
-    return torch.stack([(u - intr.cx) / intr.fx * depth, (v - intr.cy) / intr.fy * depth, depth], -1)
+    points: int = 0
 
 
 def normals_from_vertices(V: Tensor, valid: Tensor, max_step: float) -> tuple[Tensor, Tensor]:
@@ -163,12 +157,13 @@ def align(views: Sequence[ModelView], depth: Tensor, use: Tensor, intr: Intrinsi
     r, J, n_ok = evaluate(T_cw)
     start_rmse = float(r.pow(2).mean().sqrt()) if r.numel() else float("nan")
     H = torch.zeros(k, k, dtype=dt)
+    n_H = 0
     it = 0
     for it in range(iters):
         if r.numel() < 6:
             break
         wgt = _huber_weights(r, delta)
-        H = (J * wgt[:, None]).T @ J / r.numel()
+        H, n_H = (J * wgt[:, None]).T @ J / r.numel(), r.numel()
         g = (J * wgt[:, None]).T @ r / r.numel()
         A = H + torch.diag(damping * torch.diagonal(H).clamp_min(1e-12))
         step = -torch.linalg.solve(A, g)
@@ -182,4 +177,4 @@ def align(views: Sequence[ModelView], depth: Tensor, use: Tensor, intr: Intrinsi
         if float(step.abs().max()) < min_step:
             break
     rmse = float(r.pow(2).mean().sqrt()) if r.numel() else float("nan")
-    return Alignment(orthonormalize(inverse(T_cw)), it + 1, n_ok / P, rmse, start_rmse, H)
+    return Alignment(orthonormalize(inverse(T_cw)), it + 1, n_ok / P, rmse, start_rmse, H, n_H)

@@ -174,7 +174,7 @@ class DGSLAM:
         if refined is not None and refined.write_back:
             # the mask again from the accepted pose: what the map and the tracker's later BAs of this keyframe see
             masks = self.masks.keyframe_mask(inp, pose, self.keyframes)
-            tr.apply(KeyframeUpdate(inp.index, pose_c2w=pose, static=~masks.fused))
+            tr.apply(KeyframeUpdate(inp.index, pose_c2w=pose, static=~masks.fused, prior_info=refined.prior_info))
             self.keyframes.forget_live(inp.index)
         self._add_keyframe(inp, pose, coarse.pose_c2w.clone(), masks, tracking)
 

@@ -48,5 +48,6 @@ class GeometryConfig:
     max_distance: float = 0.05  # metres; a point farther than this from its associated model vertex is left out
     delta: float = 0.01  # metres; half-width of the Huber core of the point-to-plane residual
     max_step: float = 0.05  # metres; no model normal across a step between neighbours longer than this (occlusion edges)
+    prior_weight: float = 0.0  # > 0: the aligned pose is a prior of the front end's later window BAs, information = this x the alignment's J^T W J summed over its points (m^-2); 0 = only their start
     min_inliers: float = 0.2  # fewer associated points than this fraction of the pixels -> the pose before alignment is kept
     tsdf: TSDFConfig = field(default_factory=TSDFConfig)  # model tsdf: Open3D's voxel-block grid of the static scene

@@ -121,9 +121,14 @@ class GeometricRefiner:
                             "left out", index, 100 * jt, math.degrees(jr))
                 return refined
             self.aligned += 1
+            info = None
+            if c.prior_weight > 0:
+                k = al.hessian.shape[0]
+                info = torch.zeros(6, 6, dtype=torch.float64)
+                info[:k, :k] = c.prior_weight * al.points * al.hessian
             if refined is None:
-                return Refined(TrackingResult(al.pose, True, solver="geometry"))
-            return Refined(replace(refined.tracking, pose_c2w=al.pose, refined=True))
+                return Refined(TrackingResult(al.pose, True, solver="geometry"), info)
+            return Refined(replace(refined.tracking, pose_c2w=al.pose, refined=True), info)
         finally:
             self.seconds += time.perf_counter() - t0
 

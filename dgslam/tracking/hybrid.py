@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Optional
 
 import torch
 
@@ -37,6 +37,7 @@ class Refined:
     tracker and the motion mask take the new pose."""
 
     tracking: TrackingResult
+    prior_info: Optional[Tensor] = None  # [6, 6]: the pose is a prior of the coarse tracker's later BAs (geometry.prior_weight)
 
     @property
     def pose(self) -> Tensor:
