@@ -7,7 +7,8 @@ whether their means differ by more than the larger spread, and the paired compar
 Each run is a `dgslam run` process (dgslam/sweep/runner.py, one at a time), run folder
 --out/VARIANT/SEQUENCE/startN[_seedS]. Sequences as scripts/bench_slam.py builds them (same working resolution);
 --starts 0,20 is data.start (a sequence index, after association; the ground truth is sliced with the frames);
---frames N runs N frames from each start (-1: to the end); a preset is generated once with max(starts) + N frames.
+--frames N runs N frames from each start (data.end = start + N x data.stride; -1: to the end); a preset is generated
+once, with max(starts) + N x data.stride frames, and each start reads its window of it.
 
 Examples:
   python scripts/bench_spread.py --presets walking_xyz,crowd --frames 60 --starts 0,20,40 --seeds 0,1,2 --json spread.json

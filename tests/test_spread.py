@@ -105,6 +105,10 @@ def test_task_grid_overrides(tmp_path):
     (_, t), _ = spread.spread_tasks([seq], {"full": []}, [20], [0, 1], -1, tmp_path, 60.0)
     assert "data.start=20" in t.overrides and "data.end=-1" in t.overrides
     assert not any(o.startswith("data.synthetic_frames") for o in t.overrides)
+    # with every 2nd frame, 30 frames span 60 sequence indices
+    (seq,) = spread.sequences(["walking_xyz"], [], None, [0, 20], 30, ["data.stride=2"])
+    (_, t), = spread.spread_tasks([seq], {"full": []}, [20], [0], 30, tmp_path, 60.0)
+    assert "data.synthetic_frames=80" in t.overrides and "data.end=80" in t.overrides
     with pytest.raises(ValueError, match="--starts"):
         spread.sequences(["walking_xyz"], [], None, [0], 30, ["data.start=5"])
 

@@ -81,36 +81,41 @@ def parse_ints(text: str, what: str) -> list[int]:
 
 @dataclass(frozen=True)
 class SpreadSequence:
-    """One sequence of the grid: its label, SLAM config and overrides, and whether it is generated (takes seeds)."""
+    """One sequence of the grid: its label, SLAM config and overrides, whether it is generated (takes seeds), and
+    its ``data.stride`` (a run of ``frames`` frames spans ``frames * stride`` sequence indices)."""
 
     name: str
     config: Path
     overrides: tuple[str, ...]
     synthetic: bool
+    stride: int = 1
 
 
 def sequences(presets: Iterable[str], tum: Iterable[str], camera: Optional[str], starts: list[int], frames: int,
               sets: list[str]) -> list[SpreadSequence]:
-    """The grid's sequences (as scripts/bench_slam.py builds them); a preset is generated with ``max(starts) + frames``
-    frames (the preset's count when ``frames < 0``), a TUM folder is read whole and windowed per run."""
+    """The grid's sequences (as scripts/bench_slam.py builds them); a preset is generated with ``max(starts) + frames
+    * stride`` frames (the preset's count when ``frames < 0``), a TUM folder is read whole and windowed per run."""
     slam_sets, gen_sets = split_sets(sets)
     clash = [s for s in sets if s.split("=", 1)[0].strip() in RESERVED]
     if clash:
         raise ValueError(f"--set {clash}: start, length and seed are set by --starts, --frames and --seeds")
-    n_gen = max(starts) + frames if frames > 0 else -1
     out = []
     for p in presets:
-        name, cfg, ov = synthetic_job(p, n_gen, slam_sets, gen_sets)
-        out.append(SpreadSequence(name, cfg, tuple(ov), True))
+        name, cfg, ov = synthetic_job(p, -1, slam_sets, gen_sets)
+        k = load_slam_config(cfg, ov).data.stride
+        if frames > 0:
+            name, cfg, ov = synthetic_job(p, max(starts) + frames * k, slam_sets, gen_sets)
+        out.append(SpreadSequence(name, cfg, tuple(ov), True, k))
     for t in tum:
         name, cfg, ov = tum_job(t, camera, -1, slam_sets)
-        out.append(SpreadSequence(name, cfg, tuple(ov), False))
+        out.append(SpreadSequence(name, cfg, tuple(ov), False, load_slam_config(cfg, ov).data.stride))
     return out
 
 
-def window(start: int, frames: int) -> list[str]:
-    """The overrides of ``frames`` frames from sequence index ``start`` (``frames < 0``: to the end)."""
-    return [f"data.start={start}", f"data.end={start + frames if frames > 0 else -1}"]
+def window(start: int, frames: int, stride: int = 1) -> list[str]:
+    """The overrides of ``frames`` frames (every ``stride``-th) from sequence index ``start`` (``frames < 0``: to
+    the end); ``data.end`` is a sequence index, one past the last."""
+    return [f"data.start={start}", f"data.end={start + frames * stride if frames > 0 else -1}"]
 
 
 def spread_tasks(seqs: list[SpreadSequence], variants: dict[str, list[str]], starts: list[int], seeds: list[int],
@@ -121,7 +126,7 @@ def spread_tasks(seqs: list[SpreadSequence], variants: dict[str, list[str]], sta
     for seq in seqs:
         for (name, v_ov), start in itertools.product(variants.items(), starts):
             for seed in (seeds if seq.synthetic else [None]):
-                ov = [*seq.overrides, *window(start, frames)]
+                ov = [*seq.overrides, *window(start, frames, seq.stride)]
                 if seed is not None:
                     ov.append(f"data.synthetic_seed={seed}")
                 task = bench_task("full", seq.name, seq.config, [*ov, *v_ov], out_dir, timeout, threads=threads)
