@@ -127,3 +127,29 @@ def test_tsdf_model_tracks_a_known_motion_and_round_trips():
     again = StaticTSDF(tsdf.cfg)
     again.load_state_dict(tsdf.state_dict())
     torch.testing.assert_close(again.view(INTR, A, 0.2).vertices, view.vertices, atol=0, rtol=0)
+
+
+def test_geometric_refiner_aligns_a_keyframe_and_hands_on_its_information():
+    """The loop's part (dgslam/tracking/geometric.py), model keyframes: a keyframe 2 cm off its true pose is put back
+    (translation only), its information goes to the front end with geometry.prior_weight, and a frame without enough
+    associations keeps the pose it came with."""
+    from dgslam.render.config import RenderConfig
+    from dgslam.tracking.config import GeometryConfig, TrackingConfig
+    from dgslam.tracking.geometric import GeometricRefiner
+
+    intr = Intrinsics(fx=220.0, fy=220.0, cx=159.5, cy=119.5, width=320, height=240)
+    cfg = GeometryConfig(model="keyframes", keyframes=2, prior_weight=10.0, max_distance=0.1)
+    ref = GeometricRefiner(cfg, TrackingConfig(downscale=2), RenderConfig(), intr)
+    ones = torch.ones(240, 320, dtype=torch.bool)
+    kfs = [(room_depth(P, intr).float(), ones, P) for P in (pose((0.0, 0.0, 0.2)), pose((0.03, 0.0, 0.2), (0, 0.05, 0)))]
+    true = pose((0.05, 0.01, 0.25), (0.0, 0.08, 0.0))
+    start = true @ pose((0.02, -0.01, 0.01))
+    rgb = torch.zeros(3, 240, 320)
+    out = ref.refine(7, rgb, room_depth(true, intr).float(), ones, start, None, keyframes=kfs)
+    assert float((inverse(true) @ out.pose)[:3, 3].norm()) < 2e-3 < float((inverse(true) @ start)[:3, 3].norm())
+    assert out.write_back and out.prior_info is not None
+    info = out.prior_info
+    assert float(torch.linalg.eigvalsh(info[:3, :3]).min()) > 0 and float(info[3:].abs().max()) == 0  # translation only
+    few = ones.clone()
+    few[:, 40:] = False  # 12 % of the pixels: below geometry.min_inliers
+    assert ref.refine(8, rgb, room_depth(true, intr).float(), few, start, None, keyframes=kfs) is None

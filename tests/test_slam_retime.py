@@ -47,3 +47,28 @@ def test_retimed_depth_matches_the_depth_at_the_colour_instant():
     assert float(err_before.median()) > 5e-3  # the test moves the camera enough to matter
     # no offset: unchanged
     assert torch.equal(retime_depth(d_depth, INTR, vel, 0.0), d_depth)
+
+
+def test_frame_inputs_rectify_the_rolling_shutter_at_the_tracked_rotation():
+    """data.readout_ms in the loop: with two tracked poses turning at 2 rad/s the colour is rectified exactly as
+    dgslam.geometry.rolling_shutter.rectify does at that rotation; at 0 ms (or no motion) it is left alone."""
+    from dgslam.data.frame import Frame
+    from dgslam.geometry.rolling_shutter import rectify
+    from dgslam.slam.frame_input import FrameInputs
+    from dgslam.slam.trajectory import OnlineTrajectory
+
+    intr = Intrinsics(fx=100.0, fy=100.0, cx=31.5, cy=23.5, width=64, height=48)
+    rng = np.random.default_rng(0)
+    rgb = rng.random((48, 64, 3)).astype(np.float32)
+    depth = np.full((48, 64), 2.0, np.float32)
+    traj = OnlineTrajectory()
+    w = torch.tensor([0.0, 2.0, 0.0], dtype=torch.float64)
+    traj.commit(0, 0.0, torch.eye(4, dtype=torch.float64))
+    traj.commit(1, 0.1, se3.se3_exp(torch.cat([torch.zeros(3, dtype=torch.float64), 0.1 * w])))
+    frame = Frame(2, 0.2, rgb, depth, intr, name="x")
+    got = FrameInputs(intr, torch.device("cpu"), False, None, True, readout_s=0.03).prepare(frame, traj)
+    want = rectify(torch.from_numpy(rgb).permute(2, 0, 1), intr, w, 0.03)
+    torch.testing.assert_close(got.rgb, want, atol=1e-6, rtol=0)
+    assert float((got.rgb - torch.from_numpy(rgb).permute(2, 0, 1)).abs().max()) > 0.1
+    same = FrameInputs(intr, torch.device("cpu"), False, None, True, readout_s=0.0).prepare(frame, traj)
+    torch.testing.assert_close(same.rgb, torch.from_numpy(rgb).permute(2, 0, 1))
