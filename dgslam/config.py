@@ -27,6 +27,8 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 import yaml
 
+_FLOAT_EXPONENT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")  # 1e4, 2.5E-3: numbers YAML 1.1 leaves as strings
+
 INHERIT_KEY = "inherit_from"
 _CMDLINE = "<command line>"
 
@@ -197,6 +199,8 @@ def _convert(tp: Any, value: Any, key: str, sources: dict) -> Any:
             raise bad("an integer")
         return value
     if tp is float:
+        if isinstance(value, str) and _FLOAT_EXPONENT.fullmatch(value.strip()):
+            value = float(value)  # YAML 1.1 reads 1e4 (no dot, no exponent sign) as a string
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise bad("a number")
         return float(value)

@@ -97,3 +97,12 @@ def test_every_key_read_somewhere():
     text = "\n".join(sources)
     dead = [key for _, f, key in _all_fields(SLAMConfig) if not re.search(rf"\.{f.name}\b", text)]
     assert not dead, f"config keys never read: {dead}"
+
+
+def test_exponent_numbers_yaml_leaves_as_strings_are_read_as_numbers():
+    from dgslam.slam.config import load_slam_config
+
+    cfg = load_slam_config(None, ["geometry.prior_weight=1e4", "tracking.w_depth=2.5E-1"])
+    assert cfg.geometry.prior_weight == 10000.0 and cfg.tracking.w_depth == 0.25
+    with pytest.raises(ConfigError, match="geometry.prior_weight"):
+        load_slam_config(None, ["geometry.prior_weight=1e4x"])
