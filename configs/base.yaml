@@ -116,6 +116,7 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
   refill: true  # re-place each non-keyframe against its keyframe's final pose and mask after the run (DROID-SLAM's trajectory filler); false = keep online
   filler_rounds: 1  # update + pose-only BA rounds placing a non-keyframe against its keyframe
   filler_ba_iters: 3  # Gauss-Newton steps per filler round
+  init_keyframes: 0  # start-up: while there are at most this many keyframes (and at least 3), each new one ends with the global BA's rounds over all of them (first fixed); 0 = off
   global_ba: false  # at the end of the run, a BA over all keyframes before the trajectory filler
   global_ba_rounds: 4  # update+BA rounds of the global BA
   global_ba_thresh: 20.0  # 1/8-grid pixels; proximity edges of the global BA (DROID's backend_thresh on TUM)

@@ -337,6 +337,8 @@ class Frontend:
         else:
             for _ in range(self.cfg.iters2):
                 self.ba.round(self.op)
+        if 3 <= len(self.window.order) <= self.cfg.init_keyframes:  # start-up: the first keyframes, jointly
+            self.ba.global_ba(self.op)
         self.ba.release_old_frames(self.op)
         dropped = () if removed is None else (removed[0],)
         return self._finish(idx, self.window.kf[idx].pose_cw, True, self.filter.last_flow, dropped)

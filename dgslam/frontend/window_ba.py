@@ -195,7 +195,9 @@ class WindowBA:
         jj = torch.tensor([p[1] for p in pairs], device=self.device)
         for _ in range(cfg.global_ba_rounds):
             self.round(op, edges=(ii, jj), fixed_first=1)
-        op.drop_edges(ii, jj)
+        active = set(zip(self.graph.ii.tolist(), self.graph.jj.tolist()))  # their cached flows stay (start-up BA)
+        gone = [k for k, p in enumerate(pairs) if p not in active]
+        op.drop_edges(ii[gone], jj[gone])
 
     def place(self, op: UpdateOperator, idx: int, last: int, init_cw: Tensor, mask: Tensor) -> Tensor:
         """[4, 4] world-to-camera pose of frame ``idx`` (added to ``op``) by a pose-only BA (``filler_rounds`` update
