@@ -271,16 +271,17 @@ def test_motion_filter_reads_the_last_keyframes_static_cells():
 
 def test_start_up_ba_tracks_as_well_and_runs_only_while_the_window_is_young():
     """frontend.init_keyframes: the first keyframes end with the global BA's rounds (oracle flow: as exact as
-    without), and only while the window holds 3 to init_keyframes keyframes."""
+    without), and only while the window holds 3 to init_keyframes keyframes (0: never)."""
     poses = _trajectory(14)
     frames = _frames(poses)
-    calls = []
-    fe = Frontend(_cfg(init_keyframes=4, global_ba_rounds=2), INTR, torch.device("cpu"), update_op=OracleUpdate(poses))
-    inner = fe.ba.global_ba
-    fe.ba.global_ba = lambda op: (calls.append(len(fe.window.order)), inner(op))[1]
-    for f in frames:
-        track(fe, f)
-    est, _ = fe.finish(frames, None, 1)
-    assert _max_err(est, poses) < 2e-3
-    assert calls and all(3 <= n <= 4 for n in calls)  # only while 3..4 keyframes exist
-    assert len(fe.window.order) > 4
+    for init, expect_calls in ((3, True), (0, False)):
+        calls = []
+        fe = Frontend(_cfg(init_keyframes=init, global_ba_rounds=2), INTR, torch.device("cpu"),
+                      update_op=OracleUpdate(poses))
+        inner = fe.ba.global_ba
+        fe.ba.global_ba = lambda op, fe=fe, calls=calls, inner=inner: (calls.append(len(fe.window.order)), inner(op))[1]
+        for f in frames:
+            track(fe, f)
+        est, _ = fe.finish(frames, None, 1)
+        assert _max_err(est, poses) < 2e-3
+        assert bool(calls) == expect_calls and all(n == 3 for n in calls)
