@@ -296,3 +296,20 @@ def test_tum_config_files():
         c = load_slam_config(root / f"{name}.yaml")
         assert c.data.dataset == "tum" and c.data.sequence == f"tum/rgbd_dataset_{folder}"
         assert c.data.camera == cam == camera_from_name(c.data.sequence)
+
+
+def test_manifest_readout_ms_both_layouts_and_the_ideal_sensor(tmp_path):
+    import json as _json
+
+    from dgslam.data.tum import manifest_readout_ms
+
+    cases = {"new": ({"sensor": {"profile": "realistic", "values_used": {"readout_ms": 25.0}}}, 25.0),
+             "old": ({"sensor": {"profile": "realistic", "readout_ms": 30}}, 30.0),
+             "ideal": ({"sensor": {"profile": "ideal", "values_used": {"readout_ms": 25.0}}}, None),
+             "none": ({"intrinsics": {}}, None)}
+    for name, (manifest, want) in cases.items():
+        d = tmp_path / name
+        d.mkdir()
+        (d / "manifest.json").write_text(_json.dumps(manifest))
+        assert manifest_readout_ms(d) == want, name
+    assert manifest_readout_ms(tmp_path / "absent") is None

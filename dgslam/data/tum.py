@@ -58,15 +58,19 @@ MANIFEST = "manifest.json"
 
 
 def manifest_readout_ms(folder: Path) -> Optional[float]:
-    """The colour rolling shutter's readout (ms) of ``folder/manifest.json`` (key ``sensor.readout_ms``, written by the
-    synthetic generator for its realistic sensor), or None."""
+    """The colour rolling shutter's readout (ms) of ``folder/manifest.json`` (``sensor.values_used.readout_ms``, or
+    ``sensor.readout_ms`` in older manifests; written by the synthetic generator for its realistic sensor), or None
+    (no manifest, the ideal sensor, no such key)."""
     p = Path(folder) / MANIFEST
     try:
         data = json.loads(p.read_text(encoding="utf-8")) if p.is_file() else None
     except (OSError, json.JSONDecodeError) as e:
         raise DatasetError(f"{p}: not readable JSON: {e}") from None
     sensor = data.get("sensor") if isinstance(data, dict) else None
-    value = sensor.get("readout_ms") if isinstance(sensor, dict) and sensor.get("profile", "realistic") == "realistic" else None
+    if not isinstance(sensor, dict) or sensor.get("profile", "realistic") != "realistic":
+        return None
+    used = sensor.get("values_used")  # the generator's layout since 1.3; before it, the values sat in sensor itself
+    value = used.get("readout_ms") if isinstance(used, dict) else sensor.get("readout_ms")
     try:
         return None if value is None else float(value)
     except (TypeError, ValueError):
