@@ -9,7 +9,7 @@ data:  # dataset loading (dgslam.data)
   sequence: ''  # sequence folder, relative to root (absolute paths are kept)
   camera: ''  # tum/synthetic: fr1|fr2|fr3 or "FX,FY,CX,CY[,W,H]" (pixels); "" = from manifest.json or the sequence name
   undistort: true  # undistort colour (bilinear) and depth (nearest) by the camera's k1, k2, p1, p2, k3 where it has them (TUM fr1/fr2); false = use as pinhole
-  readout_ms: auto  # colour rolling shutter, ms from the first row's instant to the last's: rows rectified by the camera's rotation (dgslam/geometry/rolling_shutter.py); 0 = global shutter; auto = the sequence manifest's sensor value, else 0
+  readout_ms: auto  # colour rolling shutter, ms first row to last (geometry/rolling_shutter.py); 0 = global; auto = a synthetic manifest's, else the camera's (TUM fr1/fr2: 27)
   retime_depth: true  # move each depth image to its colour image's instant at constant camera velocity (dgslam.slam.retime); false = as if simultaneous
   start: 0  # first frame index (after association)
   end: -1  # one past the last frame index; -1 = to the end
@@ -116,7 +116,7 @@ frontend:  # DROID-style coarse tracking (dgslam.frontend), paper 3.3
   refill: true  # re-place each non-keyframe against its keyframe's final pose and mask after the run (DROID-SLAM's trajectory filler); false = keep online
   filler_rounds: 1  # update + pose-only BA rounds placing a non-keyframe against its keyframe
   filler_ba_iters: 3  # Gauss-Newton steps per filler round
-  init_keyframes: 0  # start-up: while there are at most this many keyframes (and at least 3), each new one ends with the global BA's rounds over all of them (first fixed); 0 = off
+  init_keyframes: 0  # start-up: while there are 3 to this many keyframes, each new one ends with the global BA's rounds over all (first fixed); 0 = off
   global_ba: false  # at the end of the run, a BA over all keyframes before the trajectory filler
   global_ba_rounds: 4  # update+BA rounds of the global BA
   global_ba_thresh: 20.0  # 1/8-grid pixels; proximity edges of the global BA (DROID's backend_thresh on TUM)
@@ -153,14 +153,14 @@ tracking:  # fine Gaussian tracking (dgslam.tracking), paper 3.3
   fusion_steps: 4  # evidence: points tried on the geodesic coarse -> fine (t = 1, (n-1)/n, ..., 1/n; up to 2 renders each)
   fusion_flow_tolerance: 0.1  # evidence: the keyframe's weighted flow residual may rise by at most this fraction over its value at the coarse pose
 geometry:  # keyframes' point-to-plane alignment to the static scene's depth (dgslam.tracking.geometric)
-  model: none  # point-to-plane alignment of keyframes to: none; the last keyframes' static sensor depth; a TSDF of it (dgslam/mapping/tsdf.py); the Gaussian map's depth
-  keyframes: 2  # model keyframes: how many of the last keyframes (at most masks.window) the new one is aligned to
-  dof: translation  # translation = solve the translation only (the rotation stays the flow's and the map's); full = all six
+  model: none  # keyframes aligned point-to-plane to: nothing; the last keyframes' static depth; a TSDF of it (mapping/tsdf.py); the Gaussians' depth
+  keyframes: 2  # model keyframes: how many of the last keyframes (at most masks.window) a new one is aligned to
+  dof: translation  # translation = the translation only (the rotation stays the flow's and the map's); full = all six
   iters: 10  # Gauss-Newton iterations (each re-associates projectively)
   max_distance: 0.05  # metres; a point farther than this from its associated model vertex is left out
   delta: 0.01  # metres; half-width of the Huber core of the point-to-plane residual
   max_step: 0.05  # metres; no model normal across a step between neighbours longer than this (occlusion edges)
-  prior_weight: 0.0  # > 0: the aligned pose is a prior of the front end's later window BAs, information = this x the alignment's J^T W J summed over its points (m^-2); 0 = only their start
+  prior_weight: 0.0  # > 0: the aligned pose is a prior of the front end's later BAs, information = this x the alignment's summed J^T W J (m^-2); 0 = their start only
   min_inliers: 0.2  # fewer associated points than this fraction of the pixels -> the pose before alignment is kept
   tsdf:  # model tsdf: Open3D's voxel-block grid of the static scene
     voxel_size: 0.0058  # metres (Open3D's example: 3 m / 512)

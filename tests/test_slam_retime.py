@@ -72,3 +72,32 @@ def test_frame_inputs_rectify_the_rolling_shutter_at_the_tracked_rotation():
     assert float((got.rgb - torch.from_numpy(rgb).permute(2, 0, 1)).abs().max()) > 0.1
     same = FrameInputs(intr, torch.device("cpu"), False, None, True, readout_s=0.0).prepare(frame, traj)
     torch.testing.assert_close(same.rgb, torch.from_numpy(rgb).permute(2, 0, 1))
+
+
+def test_replay_gives_the_filler_the_images_the_tracker_saw():
+    """The trajectory filler's second pass (frontend.refill) must see each frame as tracked: retimed depth and
+    rectified colour at the velocity used then, not the raw images (nor the velocity at the end of the run)."""
+    from dgslam.data.frame import Frame
+    from dgslam.slam.frame_input import FrameInputs
+    from dgslam.slam.trajectory import OnlineTrajectory
+
+    intr = Intrinsics(fx=100.0, fy=100.0, cx=31.5, cy=23.5, width=64, height=48)
+    rng = np.random.default_rng(1)
+    rgb = rng.random((48, 64, 3)).astype(np.float32)
+    depth = (1.5 + rng.random((48, 64))).astype(np.float32)
+    traj = OnlineTrajectory()
+    traj.commit(0, 0.0, torch.eye(4, dtype=torch.float64))
+    traj.commit(1, 0.1, se3.se3_exp(torch.tensor([0.05, 0.0, 0.0, 0.0, 0.2, 0.0], dtype=torch.float64)))
+    inputs = FrameInputs(intr, torch.device("cpu"), False, None, True, readout_s=0.03)
+    frame = Frame(2, 0.2, rgb, depth, intr, name="x", depth_timestamp=0.21)
+    got = inputs.prepare(frame, traj)
+    traj.commit(2, 0.2, se3.se3_exp(torch.tensor([0.3, 0.0, 0.0, 0.0, 0.9, 0.0], dtype=torch.float64)))  # moves on
+    again = inputs.replay(frame)
+    torch.testing.assert_close(torch.from_numpy(again.rgb).permute(2, 0, 1), got.rgb, atol=0, rtol=0)
+    torch.testing.assert_close(torch.from_numpy(again.depth), got.depth, atol=0, rtol=0)
+    assert not np.array_equal(again.rgb, rgb) and not np.array_equal(again.depth, depth)
+    restored = FrameInputs(intr, torch.device("cpu"), False, None, True, readout_s=0.03)
+    restored.load_state_dict(inputs.state_dict())  # a resumed run's filler too
+    np.testing.assert_array_equal(restored.replay(frame).rgb, again.rgb)
+    unseen = Frame(0, 0.0, rgb, depth, intr, name="y")
+    assert inputs.replay(unseen).rgb is rgb  # frame 0 had no velocity: as read

@@ -19,19 +19,27 @@ SCANNET_DEPTH_SCALE = 1000.0  # ScanNet depth PNG units per metre (millimetres)
 
 @dataclass(frozen=True)
 class CameraModel:
-    """Pinhole intrinsics plus OpenCV distortion ``[k1, k2, p1, p2, k3]`` (all zero = none)."""
+    """Pinhole intrinsics plus OpenCV distortion ``[k1, k2, p1, p2, k3]`` (all zero = none), and the colour rolling
+    shutter's readout in ms (``data.readout_ms: auto`` takes it; 0 = global shutter or unknown)."""
 
     intrinsics: Intrinsics
     distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    readout_ms: float = 0.0
 
     @property
     def distorted(self) -> bool:
         return any(d != 0.0 for d in self.distortion)
 
 
+# the Kinect v1 colour camera's rolling shutter (fr1, fr2): 27 ms paid on both fr1/rpy segments, every start
+# (BENCHMARKS.md "Tracking the geometry"); fr2 has the same camera but is unmeasured here; fr3 and BONN: unknown, 0
+KINECT_V1_READOUT_MS = 27.0
+
 TUM_CAMERAS: dict[str, CameraModel] = {
-    "fr1": CameraModel(Intrinsics(517.3, 516.5, 318.6, 255.3, 640, 480), (0.2624, -0.9531, -0.0054, 0.0026, 1.1633)),
-    "fr2": CameraModel(Intrinsics(520.9, 521.0, 325.1, 249.7, 640, 480), (0.2312, -0.7849, -0.0033, -0.0001, 0.9172)),
+    "fr1": CameraModel(Intrinsics(517.3, 516.5, 318.6, 255.3, 640, 480), (0.2624, -0.9531, -0.0054, 0.0026, 1.1633),
+                       KINECT_V1_READOUT_MS),
+    "fr2": CameraModel(Intrinsics(520.9, 521.0, 325.1, 249.7, 640, 480), (0.2312, -0.7849, -0.0033, -0.0001, 0.9172),
+                       KINECT_V1_READOUT_MS),
     "fr3": CameraModel(Intrinsics(535.4, 539.2, 320.1, 247.6, 640, 480)),
 }
 

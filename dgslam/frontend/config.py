@@ -72,7 +72,7 @@ class FrontendConfig:
     refill: bool = True  # re-place each non-keyframe against its keyframe's final pose and mask after the run (DROID-SLAM's trajectory filler); false = keep online
     filler_rounds: int = 1  # update + pose-only BA rounds placing a non-keyframe against its keyframe
     filler_ba_iters: int = 3  # Gauss-Newton steps per filler round
-    init_keyframes: int = 0  # start-up: while there are at most this many keyframes (and at least 3), each new one ends with the global BA's rounds over all of them (first fixed); 0 = off
+    init_keyframes: int = 0  # start-up: while there are 3 to this many keyframes, each new one ends with the global BA's rounds over all (first fixed); 0 = off
     global_ba: bool = False  # at the end of the run, a BA over all keyframes before the trajectory filler
     global_ba_rounds: int = 4  # update+BA rounds of the global BA
     global_ba_thresh: float = 20.0  # 1/8-grid pixels; proximity edges of the global BA (DROID's backend_thresh on TUM)

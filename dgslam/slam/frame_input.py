@@ -96,18 +96,21 @@ class FrameInputs:
         self.semantic = semantic
         self.retime = retime
         self.readout_s = float(readout_s)
+        self.velocities: dict[int, list[float]] = {}  # frame index -> the body velocity its images were moved with
         self.skipped: list[int] = []  # frames dropped because their time stamp did not advance
         self._last_seen: Optional[tuple[int, float]] = None  # (index, time stamp) of the last frame accepted
         self.retime_s = 0.0  # seconds spent moving depth images (counted as front-end time)
 
     def state_dict(self) -> dict:
-        return {"skipped": list(self.skipped), "last_seen": self._last_seen, "retime_s": self.retime_s}
+        return {"skipped": list(self.skipped), "last_seen": self._last_seen, "retime_s": self.retime_s,
+                "velocities": dict(self.velocities)}
 
     def load_state_dict(self, state: dict) -> None:
         self.skipped = [int(i) for i in state["skipped"]]
         self._last_seen = None if state["last_seen"] is None else (int(state["last_seen"][0]),
                                                                     float(state["last_seen"][1]))
         self.retime_s = float(state["retime_s"])
+        self.velocities = {int(k): list(v) for k, v in state.get("velocities", {}).items()}
 
     def semantic_mask(self, frame: Frame) -> Optional[Tensor]:
         """``[H, W]`` bool semantic prior of ``frame`` (True = dynamic), or None."""
@@ -153,19 +156,33 @@ class FrameInputs:
     def _retime(self, frame: Frame, trajectory: OnlineTrajectory) -> Frame:
         """``data.retime_depth``: the frame's depth moved to its colour instant (dgslam.slam.retime); with a rolling
         shutter (``data.readout_ms``) its colour rows rectified to that instant (dgslam.geometry.rolling_shutter);
-        both at the camera's velocity from the last two tracked poses."""
+        both at the camera's velocity from the last two tracked poses, which is kept for :meth:`replay`."""
         vel_from = trajectory.last_two()
         if vel_from is None:
             return frame
         (t1, P1), (t2, P2) = vel_from
         if t2 <= t1:
             return frame
+        vel = body_velocity(P1, P2, t2 - t1)
+        out = self._move(frame, vel)
+        if out is not frame:
+            self.velocities[int(frame.index)] = vel.tolist()
+        return out
+
+    def replay(self, frame: Frame) -> Frame:
+        """A frame seen before, cropped and moved exactly as :meth:`prepare` moved it then (the trajectory filler's
+        second pass sees the images the tracker saw)."""
+        frame = crop_to_multiple(frame)
+        vel = self.velocities.get(int(frame.index))
+        return frame if vel is None else self._move(frame, torch.tensor(vel, dtype=torch.float64))
+
+    def _move(self, frame: Frame, vel: Tensor) -> Frame:
+        """The depth retimed and the colour rectified at body velocity ``vel [6]`` (per second), as configured."""
         dt = 0.0 if frame.depth_timestamp is None else float(frame.depth_timestamp) - float(frame.timestamp)
         do_depth = self.retime and abs(dt) >= 1e-6
         if not do_depth and self.readout_s == 0.0:
             return frame
         t0 = time.perf_counter()
-        vel = body_velocity(P1, P2, t2 - t1)
         if do_depth:
             depth = retime_depth(torch.from_numpy(np.ascontiguousarray(frame.depth)), self.intr, vel, dt).numpy()
             frame = dataclasses.replace(frame, depth=depth)

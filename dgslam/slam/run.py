@@ -108,9 +108,11 @@ def _run_locked(cfg: SLAMConfig, device: torch.device, progress: bool, sequence,
     t_setup = time.perf_counter()
     seq = load_sequence(cfg.data) if sequence is None else sequence
     setup = {"sequence_s": time.perf_counter() - t_setup}
-    readout_ms = cfg.data.readout_ms  # auto: the sequence's own rolling shutter (a synthetic manifest's), else none
+    readout_ms = cfg.data.readout_ms  # auto: a synthetic manifest's sensor, else the camera's (Kinect v1), else 0
     if readout_ms == "auto":
-        readout_ms = (manifest_readout_ms(seq.path) if getattr(seq, "path", None) is not None else None) or 0.0
+        found = manifest_readout_ms(seq.path) if getattr(seq, "path", None) is not None else None
+        camera = getattr(getattr(seq, "geometry", None), "camera", None)
+        readout_ms = found if found is not None else float(getattr(camera, "readout_ms", 0.0))
     writer = RunWriter(cfg.output.dir, cfg, resume=ck is not None)
     slam = None
     live = None

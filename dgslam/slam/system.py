@@ -43,7 +43,7 @@ from dgslam.masks.generator import MaskResult
 from dgslam.slam import checkpoint as ck
 from dgslam.slam.coarse import ConstantVelocityTracker
 from dgslam.slam.config import SLAMConfig
-from dgslam.slam.frame_input import FrameInput, FrameInputs, crop_to_multiple, cropped_intrinsics
+from dgslam.slam.frame_input import FrameInput, FrameInputs, cropped_intrinsics
 from dgslam.slam.keyframes import KeyframeRegistry, LoopKeyframe
 from dgslam.slam.map_side import CheckpointTask, MapKeyframeTask, MapSide, MapView, PosesTask, ReadTask, StaticTask
 from dgslam.slam.masking import MaskStage
@@ -253,7 +253,7 @@ class DGSLAM:
         # keyframes
         refill = None
         if frames is not None and self.cfg.frontend.refill:
-            refill = (crop_to_multiple(f) for f in frames)
+            refill = (self.inputs.replay(f) for f in frames)
         threads = self.cfg.slam.refill_threads or (self.threads.tracking + self.threads.mapping)
         poses, n = self.coarse.finish(refill, self.inputs.static_of, threads)
         if refill is not None and poses is not None:

@@ -41,13 +41,13 @@ class TrackingConfig:
 
 @dataclass
 class GeometryConfig:
-    model: Literal["none", "keyframes", "tsdf", "gaussians"] = "none"  # point-to-plane alignment of keyframes to: none; the last keyframes' static sensor depth; a TSDF of it (dgslam/mapping/tsdf.py); the Gaussian map's depth
-    keyframes: int = 2  # model keyframes: how many of the last keyframes (at most masks.window) the new one is aligned to
-    dof: Literal["translation", "full"] = "translation"  # translation = solve the translation only (the rotation stays the flow's and the map's); full = all six
+    model: Literal["none", "keyframes", "tsdf", "gaussians"] = "none"  # keyframes aligned point-to-plane to: nothing; the last keyframes' static depth; a TSDF of it (mapping/tsdf.py); the Gaussians' depth
+    keyframes: int = 2  # model keyframes: how many of the last keyframes (at most masks.window) a new one is aligned to
+    dof: Literal["translation", "full"] = "translation"  # translation = the translation only (the rotation stays the flow's and the map's); full = all six
     iters: int = 10  # Gauss-Newton iterations (each re-associates projectively)
     max_distance: float = 0.05  # metres; a point farther than this from its associated model vertex is left out
     delta: float = 0.01  # metres; half-width of the Huber core of the point-to-plane residual
     max_step: float = 0.05  # metres; no model normal across a step between neighbours longer than this (occlusion edges)
-    prior_weight: float = 0.0  # > 0: the aligned pose is a prior of the front end's later window BAs, information = this x the alignment's J^T W J summed over its points (m^-2); 0 = only their start
+    prior_weight: float = 0.0  # > 0: the aligned pose is a prior of the front end's later BAs, information = this x the alignment's summed J^T W J (m^-2); 0 = their start only
     min_inliers: float = 0.2  # fewer associated points than this fraction of the pixels -> the pose before alignment is kept
     tsdf: TSDFConfig = field(default_factory=TSDFConfig)  # model tsdf: Open3D's voxel-block grid of the static scene
