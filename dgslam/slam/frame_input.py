@@ -85,17 +85,19 @@ class FrameInputs:
     Args:
         intr: the run's camera after the crop; use_semantic: ``masks.use_semantic``; semantic: the provider
         (``mask(name, rgb, shape)``; None = only ``Frame.semantic``); retime: ``data.retime_depth``; readout_s: the
-        colour rolling shutter's readout in seconds (``data.readout_ms`` resolved; 0 = global shutter).
+        colour rolling shutter's readout in seconds (``data.readout_ms`` resolved; 0 = global shutter); velocity_span:
+        ``data.velocity_span``.
     """
 
     def __init__(self, intr: Intrinsics, device: torch.device, use_semantic: bool, semantic=None, retime: bool = True,
-                 readout_s: float = 0.0):
+                 readout_s: float = 0.0, velocity_span: int = 1):
         self.intr = intr
         self.device = device
         self.use_semantic = use_semantic
         self.semantic = semantic
         self.retime = retime
         self.readout_s = float(readout_s)
+        self.velocity_span = int(velocity_span)
         self.velocities: dict[int, list[float]] = {}  # frame index -> the body velocity its images were moved with
         self.skipped: list[int] = []  # frames dropped because their time stamp did not advance
         self._last_seen: Optional[tuple[int, float]] = None  # (index, time stamp) of the last frame accepted
@@ -157,7 +159,7 @@ class FrameInputs:
         """``data.retime_depth``: the frame's depth moved to its colour instant (dgslam.slam.retime); with a rolling
         shutter (``data.readout_ms``) its colour rows rectified to that instant (dgslam.geometry.rolling_shutter);
         both at the camera's velocity from the last two tracked poses, which is kept for :meth:`replay`."""
-        vel_from = trajectory.last_two()
+        vel_from = trajectory.last_two(self.velocity_span)
         if vel_from is None:
             return frame
         (t1, P1), (t2, P2) = vel_from

@@ -84,7 +84,7 @@ class DGSLAM:
         self.threads = thread_plan(cfg.slam.tracking_threads, cfg.slam.mapping_threads)
         readout = cfg.data.readout_ms if readout_ms is None else readout_ms
         self.inputs = FrameInputs(self.intr, device, cfg.masks.use_semantic, semantic, cfg.data.retime_depth,
-                                  0.0 if readout == "auto" else float(readout) / 1000.0)
+                                  0.0 if readout == "auto" else float(readout) / 1000.0, cfg.data.velocity_span)
         self.trajectory = OnlineTrajectory()
         self.keyframes = KeyframeRegistry(cfg.masks.window)
         self.masks = MaskStage(cfg.masks, self.intr, device)

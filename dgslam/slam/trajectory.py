@@ -35,11 +35,13 @@ class OnlineTrajectory:
         self.timestamps.append(float(timestamp))
         self.poses.append(pose_c2w.cpu())
 
-    def last_two(self) -> Optional[tuple[tuple[float, Tensor], tuple[float, Tensor]]]:
-        """``((t, pose), (t, pose))`` of the last two rows, oldest first (None with fewer)."""
+    def last_two(self, span: int = 1) -> Optional[tuple[tuple[float, Tensor], tuple[float, Tensor]]]:
+        """``((t, pose), (t, pose))`` of the row ``span`` rows before the last (or the first row, when there are
+        fewer) and of the last, oldest first (None with fewer than two rows)."""
         if len(self.poses) < 2:
             return None
-        return (self.timestamps[-2], self.poses[-2]), (self.timestamps[-1], self.poses[-1])
+        k = -1 - min(max(int(span), 1), len(self.poses) - 1)
+        return (self.timestamps[k], self.poses[k]), (self.timestamps[-1], self.poses[-1])
 
     def rows_of(self, indices: list[int]) -> list[int]:
         return [self.position[k] for k in indices]
