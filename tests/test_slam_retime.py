@@ -101,3 +101,15 @@ def test_replay_gives_the_filler_the_images_the_tracker_saw():
     np.testing.assert_array_equal(restored.replay(frame).rgb, again.rgb)
     unseen = Frame(0, 0.0, rgb, depth, intr, name="y")
     assert inputs.replay(unseen).rgb is rgb  # frame 0 had no velocity: as read
+
+
+def test_velocity_span_reaches_back_that_many_rows():
+    from dgslam.slam.trajectory import OnlineTrajectory
+
+    traj = OnlineTrajectory()
+    assert traj.last_two(3) is None
+    for k in range(5):
+        traj.commit(k, 0.1 * k, torch.eye(4, dtype=torch.float64) * (k + 1))
+    assert [a for a, _ in traj.last_two()] == [0.30000000000000004, 0.4]
+    assert [round(a, 6) for a, _ in traj.last_two(3)] == [0.1, 0.4]
+    assert [round(a, 6) for a, _ in traj.last_two(10)] == [0.0, 0.4]  # fewer rows: from the first
