@@ -19,7 +19,6 @@ import torch
 import torch.nn.functional as F
 
 from dgslam.geometry.camera import Intrinsics
-from dgslam.geometry.se3 import so3_exp
 
 Tensor = torch.Tensor
 
@@ -33,18 +32,25 @@ def row_offsets(height: int, readout_s: float, dtype=torch.float64) -> Tensor:
 
 def source_pixels(intr: Intrinsics, omega: Tensor, readout_s: float, iters: int = 3) -> Tensor:
     """``[H, W, 2]`` (u, v) where the rolling-shutter image saw what a global shutter at the middle instant sees at
-    each pixel (module docstring), for body angular velocity ``omega [3]`` rad/s."""
+    each pixel (module docstring), for body angular velocity ``omega [3]`` rad/s.
+
+    The row camera's rotation ``exp(-omega dt)`` turns about the fixed axis ``omega / |omega|``, so it is applied by
+    Rodrigues' formula with a per-pixel angle, ``d + sin(a) k x d + (1 - cos(a)) k x (k x d)``: no matrix per pixel.
+    """
     H, W = intr.height, intr.width
     dt = torch.float64
     v, u = torch.meshgrid(torch.arange(H, dtype=dt), torch.arange(W, dtype=dt), indexing="ij")
     d = torch.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, torch.ones_like(u)], -1)  # [H, W, 3]
     w = omega.to(dt)
-    rows = v.clone()
+    speed = float(w.norm())
+    k = w / speed
+    kd = torch.cross(k.expand_as(d), d, dim=-1)
+    kkd = torch.cross(k.expand_as(d), kd, dim=-1)
+    rows = v
     su, sv = u, v
     for _ in range(iters):
-        t = readout_s * (rows / max(H - 1, 1) - 0.5)  # [H, W] seconds
-        R = so3_exp(-(t[..., None] * w))  # [H, W, 3, 3]: middle camera -> row camera
-        x = (R @ d[..., None])[..., 0]
+        a = -speed * readout_s * (rows / max(H - 1, 1) - 0.5)  # [H, W] radians: middle camera -> row camera
+        x = d + torch.sin(a)[..., None] * kd + (1 - torch.cos(a))[..., None] * kkd
         z = x[..., 2].clamp_min(1e-9)
         su = intr.fx * x[..., 0] / z + intr.cx
         sv = intr.fy * x[..., 1] / z + intr.cy
