@@ -6,7 +6,7 @@ tracking, no semantic prior), but nothing is written and the trajectory filler's
 (`DGSLAM.finish()` without the frames), so its ATE is not the run_slam.py figure; it is for comparing changes on one
 clip. Besides the all-frame ATE it prints the keyframes' ATE at their coarse (front-end, online) and fine poses.
 
-Example (the BENCHMARKS "Real footage" ablations):
+Example (the "Real footage" ablations, docs/benchmarks/real_footage.md):
   python scripts/slam_clip.py ../shared/data/tum_fr1_rpy_head100 --frames 60 tracking.fusion=evidence
 """
 from __future__ import annotations
