@@ -129,9 +129,9 @@ def test_forward_shapes_and_ranges():
         op2.add_frame(i, img, None)
     assert_near(op2.update(ii, jj, coords, valid).target, rev.target)
     op.drop_edges(torch.tensor([0]), torch.tensor([1]))
-    assert (0, 1) not in op._edges and (1, 0) in op._edges
+    assert (0, 1) not in op._pairs and (1, 0) in op._pairs
     op.remove_frame(2)
-    assert set(op._edges) == {(1, 0)}
+    assert set(op._pairs) == {(1, 0)}
     assert op.mean_flow(0, 1) >= 0.0
     # the motion filter's static weight (frontend.filter_static): uniform = unweighted; a region = its cells' mean
     full = op.mean_flow(0, 1)

@@ -104,3 +104,28 @@ class SharesFrames(Protocol):
     def spawn(self) -> Any:
         """A new operator of the same kind and config, holding no frames."""
         ...
+
+
+class FramePairCache:
+    """The bookkeeping both operators share: per-frame state ``_frames`` (index -> dict) and per-pair state ``_pairs``
+    ((a, b) -> dict: a classical pair's cached flow, a DROID edge's hidden state and correlation volume)."""
+
+    def __init__(self):
+        self._frames: dict[int, dict] = {}
+        self._pairs: dict[tuple[int, int], dict] = {}
+
+    def remove_frame(self, idx: int) -> None:
+        """Drop frame ``idx`` and the state of every pair that involves it."""
+        self._frames.pop(idx, None)
+        for key in [k for k in self._pairs if idx in k]:
+            del self._pairs[key]
+
+    def drop_edges(self, ii: Tensor, jj: Tensor) -> None:
+        """Forget the state of the pairs (ii[e], jj[e])."""
+        for a, b in zip(ii.tolist(), jj.tolist()):
+            self._pairs.pop((a, b), None)
+
+    def has_pair(self, idx_a: int, idx_b: int) -> bool:
+        """Whether the pair has state here (a cached flow, or a live DROID edge)."""
+        return (idx_a, idx_b) in self._pairs
+

@@ -36,7 +36,7 @@ import torch
 import torch.nn.functional as F
 
 from dgslam.frontend.cells import cell_weighted_mean
-from dgslam.frontend.operators.base import FlowRevision
+from dgslam.frontend.operators.base import FlowRevision, FramePairCache
 from dgslam.frontend.operators.classical_ops import (
     blocks,
     block_affine_intercept,
@@ -62,7 +62,7 @@ _PRESETS = {
 }
 
 
-class ClassicalUpdate:
+class ClassicalUpdate(FramePairCache):
     """Weight-free :class:`~dgslam.frontend.operators.base.UpdateOperator` from OpenCV DIS flow.
 
     Example::
@@ -73,6 +73,7 @@ class ClassicalUpdate:
     """
 
     def __init__(self, cfg: "FrontendConfig", device: torch.device):
+        super().__init__()  # _pairs: (a, b) -> {target, weight [h,w,2], reflows, start [h,w,2]|None}
         self._frontend_cfg = cfg  # what spawn() builds a sibling from
         self.cfg = cfg.classical
         self.device = torch.device(device)
@@ -89,8 +90,6 @@ class ClassicalUpdate:
             raise ValueError(f"frontend.classical.preset must be one of {sorted(_PRESETS)}, got {c.preset!r}")
         self.B = int(round(B))
         self._dis_of = cv2.DISOpticalFlow_create(_PRESETS[c.preset])
-        self._frames: dict[int, dict] = {}
-        self._pairs: dict[tuple[int, int], dict] = {}  # (a, b) -> {target, weight [h,w,2], reflows, start [h,w,2]|None}
 
     def spawn(self) -> "ClassicalUpdate":
         """A new operator with this one's config and no frames (:class:`~dgslam.frontend.operators.base.SharesFrames`)."""
@@ -145,21 +144,6 @@ class ClassicalUpdate:
     def adopt_frame(self, idx: int, other: "ClassicalUpdate") -> None:
         """Use ``other``'s cached frame ``idx`` (its tensors are never modified, so they are shared, not copied)."""
         self._frames[idx] = other._frame(idx)
-
-    def remove_frame(self, idx: int) -> None:
-        """Drop frame ``idx`` and every cached pair that involves it."""
-        self._frames.pop(idx, None)
-        for key in [k for k in self._pairs if idx in k]:
-            del self._pairs[key]
-
-    def drop_edges(self, ii: Tensor, jj: Tensor) -> None:
-        """Forget the cached flows of the pairs (ii[e], jj[e])."""
-        for a, b in zip(ii.tolist(), jj.tolist()):
-            self._pairs.pop((a, b), None)
-
-    def has_pair(self, idx_a: int, idx_b: int) -> bool:
-        """Whether the pair's flow is cached (it may still be recomputed when stale, ``reflow_cells``)."""
-        return (idx_a, idx_b) in self._pairs
 
     def retire_edges(self, ii: Tensor, jj: Tensor) -> None:
         """Edges leaving the active graph: with ``keep_retired`` their cached flows stay (until a frame of theirs

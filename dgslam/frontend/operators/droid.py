@@ -20,7 +20,7 @@ from dgslam.frontend.cells import cell_weighted_mean
 from dgslam.frontend.network.checkpoint import load_droid_checkpoint
 from dgslam.frontend.network.corr import CorrPyramid
 from dgslam.frontend.network.droid_net import DroidNet
-from dgslam.frontend.operators.base import FlowRevision
+from dgslam.frontend.operators.base import FlowRevision, FramePairCache
 
 if TYPE_CHECKING:
     from dgslam.frontend.config import FrontendConfig
@@ -36,7 +36,7 @@ def coords_grid(h: int, w: int, device=None, dtype=torch.float32) -> Tensor:
     return torch.stack([xs, ys], -1)
 
 
-class DroidUpdate:
+class DroidUpdate(FramePairCache):
     """:class:`~dgslam.frontend.operators.base.UpdateOperator` running the DROID network.
 
     Example::
@@ -48,11 +48,10 @@ class DroidUpdate:
     """
 
     def __init__(self, cfg: "FrontendConfig", device: torch.device, net: Optional[DroidNet] = None):
+        super().__init__()  # _pairs: (a, b) -> a live edge's {corr, hidden, target}
         self.cfg = cfg
         self.device = torch.device(device)
         self.net = (net if net is not None else DroidNet()).to(self.device).eval()
-        self._frames: dict[int, dict] = {}
-        self._edges: dict[tuple[int, int], dict] = {}
         self.last_upmask: Optional[Tensor] = None
 
     @classmethod
@@ -72,21 +71,6 @@ class DroidUpdate:
         fmap, net, inp = self.net.extract_features(image.detach().float().to(self.device)[None])
         self._frames[idx] = {"fmap": fmap[0], "net": net[0], "inp": inp[0]}
 
-    def remove_frame(self, idx: int) -> None:
-        """Forget frame ``idx`` and the state of every edge touching it."""
-        self._frames.pop(idx, None)
-        for key in [k for k in self._edges if idx in k]:
-            del self._edges[key]
-
-    def drop_edges(self, ii: Tensor, jj: Tensor) -> None:
-        """Forget the hidden states, targets and correlation pyramids of edges (ii[e], jj[e])."""
-        for a, b in zip(ii.tolist(), jj.tolist()):
-            self._edges.pop((a, b), None)
-
-    def has_pair(self, idx_a: int, idx_b: int) -> bool:
-        """Whether the edge is live (it has a hidden state and a correlation volume)."""
-        return (idx_a, idx_b) in self._edges
-
     def retire_edges(self, ii: Tensor, jj: Tensor) -> None:
         """Edges leaving the active graph lose their hidden state, as in DROID-SLAM (a re-added edge starts afresh)."""
         self.drop_edges(ii, jj)
@@ -96,12 +80,12 @@ class DroidUpdate:
         what the network computed, and ``last_upmask``; not the network's weights (the operator is built with them)."""
         return {"frames": {idx: dict(f) for idx, f in self._frames.items()},
                 "edges": [[a, b, {"corr": st["corr"].state_dict(), "hidden": st["hidden"], "target": st["target"]}]
-                          for (a, b), st in self._edges.items()],
+                          for (a, b), st in self._pairs.items()],
                 "last_upmask": self.last_upmask}
 
     def load_state_dict(self, state: dict) -> None:
         self._frames = {int(idx): dict(f) for idx, f in state["frames"].items()}
-        self._edges = {(int(a), int(b)): {"corr": CorrPyramid.from_state_dict(st["corr"]), "hidden": st["hidden"],
+        self._pairs = {(int(a), int(b)): {"corr": CorrPyramid.from_state_dict(st["corr"]), "hidden": st["hidden"],
                                           "target": st["target"]} for a, b, st in state["edges"]}
         self.last_upmask = state["last_upmask"]
 
@@ -111,7 +95,7 @@ class DroidUpdate:
         return self._frames[idx]
 
     def _edge(self, a: int, b: int, coords: Tensor) -> dict:
-        st = self._edges.get((a, b))
+        st = self._pairs.get((a, b))
         if st is None:
             fa, fb = self._frame(a), self._frame(b)
             st = {
@@ -119,7 +103,7 @@ class DroidUpdate:
                 "hidden": fa["net"].clone(),
                 "target": coords.clone(),
             }
-            self._edges[(a, b)] = st
+            self._pairs[(a, b)] = st
         return st
 
     # ------------------------------------------------------------------ the update
