@@ -9,7 +9,7 @@ data:  # dataset loading (dgslam.data)
   sequence: ''  # sequence folder, relative to root (absolute paths are kept)
   camera: ''  # tum/synthetic: fr1|fr2|fr3 or "FX,FY,CX,CY[,W,H]" (pixels); "" = from manifest.json or the sequence name
   undistort: true  # undistort colour (bilinear) and depth (nearest) by the camera's k1, k2, p1, p2, k3 where it has them (TUM fr1/fr2); false = use as pinhole
-  readout_ms: auto  # colour rolling shutter, ms first row to last (geometry/rolling_shutter.py); 0 = global; auto = a synthetic manifest's, else the camera's (TUM fr1/fr2: 27)
+  readout_ms: auto  # colour rolling shutter, ms first row to last (geometry/rolling_shutter.py); 0 = global; auto = manifest, camera, 0
   velocity_span: 4  # frames; the camera velocity of retime_depth and readout_ms is the motion over the last this many tracked frames (1 = the last two poses)
   retime_depth: true  # move each depth image to its colour image's instant at constant camera velocity (dgslam.slam.retime); false = as if simultaneous
   start: 0  # first frame index (after association)
@@ -154,7 +154,7 @@ tracking:  # fine Gaussian tracking (dgslam.tracking), paper 3.3
   fusion_steps: 4  # evidence: points tried on the geodesic coarse -> fine (t = 1, (n-1)/n, ..., 1/n; up to 2 renders each)
   fusion_flow_tolerance: 0.1  # evidence: the keyframe's weighted flow residual may rise by at most this fraction over its value at the coarse pose
 geometry:  # keyframes' point-to-plane alignment to the static scene's depth (dgslam.tracking.geometric)
-  model: none  # keyframes aligned point-to-plane to: nothing; the last keyframes' static depth; a TSDF of it (mapping/tsdf.py); the Gaussians' depth
+  model: none  # point-to-plane model of keyframes: none; keyframes (their static depth); tsdf (mapping/tsdf.py); gaussians
   keyframes: 2  # model keyframes: how many of the last keyframes (at most masks.window) a new one is aligned to
   dof: translation  # translation = the translation only (the rotation stays the flow's and the map's); full = all six
   iters: 10  # Gauss-Newton iterations (each re-associates projectively)

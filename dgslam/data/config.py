@@ -12,7 +12,7 @@ class DataConfig:
     sequence: str = ""  # sequence folder, relative to root (absolute paths are kept)
     camera: str = ""  # tum/synthetic: fr1|fr2|fr3 or "FX,FY,CX,CY[,W,H]" (pixels); "" = from manifest.json or the sequence name
     undistort: bool = True  # undistort colour (bilinear) and depth (nearest) by the camera's k1, k2, p1, p2, k3 where it has them (TUM fr1/fr2); false = use as pinhole
-    readout_ms: Union[float, Literal["auto"]] = "auto"  # colour rolling shutter, ms first row to last (geometry/rolling_shutter.py); 0 = global; auto = a synthetic manifest's, else the camera's (TUM fr1/fr2: 27)
+    readout_ms: Union[float, Literal["auto"]] = "auto"  # colour rolling shutter, ms first row to last (geometry/rolling_shutter.py); 0 = global; auto = manifest, camera, 0
     velocity_span: int = 4  # frames; the camera velocity of retime_depth and readout_ms is the motion over the last this many tracked frames (1 = the last two poses)
     retime_depth: bool = True  # move each depth image to its colour image's instant at constant camera velocity (dgslam.slam.retime); false = as if simultaneous
     start: int = 0  # first frame index (after association)

@@ -41,7 +41,7 @@ class TrackingConfig:
 
 @dataclass
 class GeometryConfig:
-    model: Literal["none", "keyframes", "tsdf", "gaussians"] = "none"  # keyframes aligned point-to-plane to: nothing; the last keyframes' static depth; a TSDF of it (mapping/tsdf.py); the Gaussians' depth
+    model: Literal["none", "keyframes", "tsdf", "gaussians"] = "none"  # point-to-plane model of keyframes: none; keyframes (their static depth); tsdf (mapping/tsdf.py); gaussians
     keyframes: int = 2  # model keyframes: how many of the last keyframes (at most masks.window) a new one is aligned to
     dof: Literal["translation", "full"] = "translation"  # translation = the translation only (the rotation stays the flow's and the map's); full = all six
     iters: int = 10  # Gauss-Newton iterations (each re-associates projectively)
