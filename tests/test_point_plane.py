@@ -144,12 +144,11 @@ def test_geometric_refiner_aligns_a_keyframe_and_hands_on_its_information():
     kfs = [(room_depth(P, intr).float(), ones, P) for P in (pose((0.0, 0.0, 0.2)), pose((0.03, 0.0, 0.2), (0, 0.05, 0)))]
     true = pose((0.05, 0.01, 0.25), (0.0, 0.08, 0.0))
     start = true @ pose((0.02, -0.01, 0.01))
-    rgb = torch.zeros(3, 240, 320)
-    out = ref.refine(7, rgb, room_depth(true, intr).float(), ones, start, None, keyframes=kfs)
+    out = ref.refine(7, room_depth(true, intr).float(), ones, start, None, keyframes=kfs)
     assert float((inverse(true) @ out.pose)[:3, 3].norm()) < 2e-3 < float((inverse(true) @ start)[:3, 3].norm())
     assert out.write_back and out.prior_info is not None
     info = out.prior_info
     assert float(torch.linalg.eigvalsh(info[:3, :3]).min()) > 0 and float(info[3:].abs().max()) == 0  # translation only
     few = ones.clone()
     few[:, 40:] = False  # 12 % of the pixels: below geometry.min_inliers
-    assert ref.refine(8, rgb, room_depth(true, intr).float(), few, start, None, keyframes=kfs) is None
+    assert ref.refine(8, room_depth(true, intr).float(), few, start, None, keyframes=kfs) is None

@@ -55,15 +55,21 @@ def downscale_images(rgb: Tensor, depth: Tensor, static: Tensor, factor: int) ->
     """
     if factor == 1:
         return rgb, depth, static
-    H, W = depth.shape
-    h, w = H // factor, W // factor
-    rgb = rgb[:, : h * factor, : w * factor]
+    h, w = depth.shape[0] // factor, depth.shape[1] // factor
+    rgb_s = F.avg_pool2d(rgb[:, : h * factor, : w * factor][None], factor)[0]
+    return rgb_s, downscale_depth(depth, factor), downscale_static(static, factor)
+
+
+def downscale_depth(depth: Tensor, factor: int) -> Tensor:
+    """Shrink ``depth [H, W]`` (metres, 0 invalid) by an integer ``factor``: the median of each block's valid readings,
+    0 where it has none (cropped to a multiple of ``factor`` first, as :func:`downscale_images`)."""
+    if factor == 1:
+        return depth
+    h, w = depth.shape[0] // factor, depth.shape[1] // factor
     depth = depth[: h * factor, : w * factor]
-    rgb_s = F.avg_pool2d(rgb[None], factor)[0]
     blocks = depth.reshape(h, factor, w, factor).permute(0, 2, 1, 3).reshape(h, w, factor * factor)
     blocks = torch.where(blocks > 0, blocks, torch.full_like(blocks, float("nan")))
-    depth_s = torch.nan_to_num(torch.nanmedian(blocks, dim=-1).values, nan=0.0)
-    return rgb_s, depth_s, downscale_static(static, factor)
+    return torch.nan_to_num(torch.nanmedian(blocks, dim=-1).values, nan=0.0)
 
 
 def downscale_static(static: Tensor, factor: int) -> Tensor:

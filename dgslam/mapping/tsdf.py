@@ -15,6 +15,7 @@ the pixels, measured), so every view is cast twice (about 10 ms at 160 x 120).
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 import tempfile
 from dataclasses import dataclass
@@ -24,7 +25,7 @@ import numpy as np
 import torch
 
 from dgslam.geometry.camera import Intrinsics
-from dgslam.geometry.point_plane import ModelView, backproject, normals_from_vertices
+from dgslam.geometry.point_plane import model_from_depth
 
 Tensor = torch.Tensor
 STATE_VERSION = 1
@@ -100,10 +101,8 @@ class StaticTSDF:
                                      ["depth"], 1.0, c.depth_min, c.depth_max, c.weight_threshold, c.trunc_voxels, 8)
         depth = torch.from_numpy(out["depth"].numpy()[..., 0].astype(np.float64))
         depth[~torch.isfinite(depth)] = 0.0
-        Vc = backproject(depth, intr)
-        Nc, ok = normals_from_vertices(Vc, depth > 0, max_step)
-        R, t = P[:3, :3], P[:3, 3]
-        return ModelView(Vc @ R.T + (t - 0.5 * c.voxel_size), Nc @ R.T, ok, P, intr)
+        view = model_from_depth(depth, depth > 0, intr, P, max_step)
+        return dataclasses.replace(view, vertices=view.vertices - 0.5 * c.voxel_size)
 
     def state_dict(self) -> dict:
         """The grid as the bytes of Open3D's npz (None while empty) and the count."""

@@ -157,7 +157,7 @@ class DGSLAM:
                     return
                 pose = refined.pose
             if self.geometry.enabled:  # translation from depth (dgslam/tracking/geometric.py)
-                refined = self.geometry.refine(inp.index, inp.rgb, inp.depth, ~masks.fused, pose, refined,
+                refined = self.geometry.refine(inp.index, inp.depth, ~masks.fused, pose, refined,
                                                *(() if view is None else (view.gmap, view.depth_bias)),
                                                keyframes=self.keyframes.depth_views(self.cfg.geometry.keyframes))
                 pose = pose if refined is None else refined.pose

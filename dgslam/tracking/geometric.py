@@ -30,7 +30,7 @@ from dgslam.gaussians.map import GaussianMap
 from dgslam.geometry.camera import Intrinsics
 from dgslam.geometry.point_plane import Alignment, ModelView, align, model_from_depth
 from dgslam.geometry.se3 import inverse, rotation_angle
-from dgslam.mapping.keyframe import downscale_images, downscale_intrinsics
+from dgslam.mapping.keyframe import downscale_depth, downscale_intrinsics, downscale_static
 from dgslam.mapping.tsdf import StaticTSDF
 from dgslam.render import render_from_config
 from dgslam.render.config import RenderConfig
@@ -76,7 +76,7 @@ class GeometricRefiner:
         if c.model == "keyframes":
             out = []
             for d, s, P in keyframes:
-                _, d, s = downscale_images(d[None].expand(3, -1, -1), d, s, self.tracking.downscale)
+                d, s = downscale_depth(d, self.tracking.downscale), downscale_static(s, self.tracking.downscale)
                 out.append(model_from_depth(d.cpu().to(torch.float64), s.cpu(), intr, P.to(torch.float64), c.max_step))
             return out
         if self.tsdf is not None:
@@ -93,7 +93,7 @@ class GeometricRefiner:
         return [model_from_depth(depth, ok, intr, pose.to(torch.float64), c.max_step)]
 
     @torch.no_grad()
-    def refine(self, index: int, rgb: Tensor, depth: Tensor, static: Tensor, pose: Tensor,
+    def refine(self, index: int, depth: Tensor, static: Tensor, pose: Tensor,
                refined: Optional[Refined], gmap: Optional[GaussianMap] = None, depth_bias: float = 0.0,
                keyframes: Sequence[tuple[Tensor, Tensor, Tensor]] = ()) -> Optional[Refined]:
         """Align keyframe ``index`` (working resolution ``depth [H, W]``, ``static [H, W]``) from camera-to-world
@@ -106,7 +106,7 @@ class GeometricRefiner:
             views = self._views(pose, gmap, depth_bias, list(keyframes)[-self.cfg.keyframes:])
             if not views:
                 return refined
-            _, d, s = downscale_images(rgb, depth, static, self.tracking.downscale)
+            d, s = downscale_depth(depth, self.tracking.downscale), downscale_static(static, self.tracking.downscale)
             c = self.cfg
             al = align(views, d.cpu(), s.cpu(), self.intr_small, pose, c.iters, c.max_distance, c.delta, c.dof)
             self.last = al
